@@ -1,0 +1,14 @@
+"""jilqr: differentiable iLQR trajectory optimization and MPC in JAX."""
+
+from . import costs as costs
+from ._ilqr import solve as solve
+from ._options import Options as Options
+from ._problem import Problem as Problem
+from ._problem import derivatives as derivatives
+from ._problem import rollout as rollout
+from ._problem import trajectory_cost as trajectory_cost
+from ._solution import History as History
+from ._solution import Solution as Solution
+from ._solution import Status as Status
+
+__version__ = "0.1.0"

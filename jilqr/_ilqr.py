@@ -1,0 +1,195 @@
+"""The iLQR iteration loop: one jitted `lax.while_loop` over backward pass + line search."""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._linesearch import LineSearchResult, line_search
+from ._lqr import backward_pass
+from ._options import Options
+from ._problem import Derivatives, Problem, derivatives, rollout, trajectory_cost, validate
+from ._solution import History, Solution, Status
+
+
+class _Carry(NamedTuple):
+    X: jax.Array
+    U: jax.Array
+    cost: jax.Array
+    derivs: Derivatives
+    K: jax.Array
+    k: jax.Array
+    mu: jax.Array
+    delta: jax.Array  # Delta_mu of eq. 10, 11
+    iteration: jax.Array
+    status: jax.Array
+    done: jax.Array
+    history: History
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [
+        jnp.all(jnp.isfinite(leaf))
+        for leaf in jax.tree_util.tree_leaves(tree)
+        if jnp.issubdtype(jnp.result_type(leaf), jnp.inexact)
+    ]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
+def _increase_mu(mu, delta, options: Options):
+    """Eq. 11."""
+    delta = jnp.maximum(delta * options.delta_0, options.delta_0)
+    return jnp.maximum(mu * delta, options.mu_min), delta
+
+
+def _decrease_mu(mu, delta, options: Options):
+    """Eq. 10, as in Tassa's code: mu drops to 0 once it falls below mu_min."""
+    delta = jnp.minimum(delta / options.delta_0, 1.0 / options.delta_0)
+    return jnp.where(mu * delta > options.mu_min, mu * delta, 0.0), delta
+
+
+def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_ok=None) -> Solution:
+    """Run iLQR from the trajectory (X, U), which need not be dynamically consistent.
+
+    The starting cost is the cost of (X, U) as given (the paper's MPC uses stitched
+    trajectories); every accepted iterate is a real rollout from X[0]. Traceable; call it
+    inside `jax.jit`.
+    """
+    N, m = U.shape
+    n = X.shape[-1]
+    dtype = X.dtype
+    cost = trajectory_cost(problem, X, U, params)
+    ok0 = jnp.isfinite(cost) & jnp.all(jnp.isfinite(X))
+    if start_ok is not None:
+        ok0 = ok0 & start_ok
+    mu0 = jnp.asarray(options.mu_init if mu is None else mu, dtype)
+    init = _Carry(
+        X=X,
+        U=U,
+        cost=cost,
+        derivs=derivatives(problem, X, U, params),
+        K=jnp.zeros((N, m, n), dtype),
+        k=jnp.zeros((N, m), dtype),
+        mu=mu0,
+        delta=jnp.asarray(1.0, dtype),
+        iteration=jnp.asarray(0, jnp.int32),
+        status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
+        done=~ok0,
+        history=History.empty(options.max_iterations, dtype),
+    )
+
+    def body(c: _Carry) -> _Carry:
+        bp = backward_pass(c.derivs, c.mu)
+        expected_full = -(bp.dV1 + bp.dV2)
+
+        def rejected():
+            nan = jnp.asarray(jnp.nan, dtype)
+            return LineSearchResult(c.X, c.U, c.cost, nan, nan, jnp.array(False))
+
+        ls = jax.lax.cond(
+            bp.ok,
+            lambda: line_search(problem, c.X, c.U, bp.K, bp.k, c.cost, bp.dV1, bp.dV2, params, options),
+            rejected,
+        )
+        accepted = bp.ok & ls.found
+        dcost = c.cost - ls.cost
+        mu_up, delta_up = _increase_mu(c.mu, c.delta, options)
+        mu_down, delta_down = _decrease_mu(c.mu, c.delta, options)
+        mu = jnp.where(accepted, mu_down, mu_up)
+        delta = jnp.where(accepted, delta_down, delta_up)
+        # Stop on dcost < tol after an accepted step (section 3.2). A rejected step whose
+        # unregularized model predicts less than tol is also convergence: it only
+        # rejected round-off.
+        converged = (accepted & (dcost < options.tol)) | (
+            bp.ok & ~ls.found & (c.mu <= options.mu_min) & (expected_full < options.tol)
+        )
+        too_regularized = ~converged & (mu > options.mu_max)
+        status = jnp.where(converged, Status.CONVERGED, c.status)
+        status = jnp.where(too_regularized, Status.REGULARIZATION_LIMIT, status).astype(jnp.int32)
+        iteration = c.iteration + 1
+        done = converged | too_regularized | (iteration >= options.max_iterations)
+        derivs = jax.lax.cond(
+            accepted, lambda: derivatives(problem, ls.X, ls.U, params), lambda: c.derivs
+        )
+        i = c.iteration
+        h = c.history
+        history = History(
+            cost=h.cost.at[i].set(ls.cost),
+            mu=h.mu.at[i].set(c.mu),
+            alpha=h.alpha.at[i].set(jnp.where(accepted, ls.alpha, jnp.nan)),
+            expected_reduction=h.expected_reduction.at[i].set(
+                jnp.where(accepted, ls.expected_reduction, expected_full)
+            ),
+            actual_reduction=h.actual_reduction.at[i].set(jnp.where(accepted, dcost, jnp.nan)),
+            accepted=h.accepted.at[i].set(accepted),
+        )
+        return _Carry(
+            X=ls.X,
+            U=ls.U,
+            cost=ls.cost,
+            derivs=derivs,
+            K=jnp.where(bp.ok, bp.K, c.K),
+            k=jnp.where(bp.ok, bp.k, c.k),
+            mu=mu,
+            delta=delta,
+            iteration=iteration,
+            status=status,
+            done=done,
+            history=history,
+        )
+
+    c = jax.lax.while_loop(lambda c: ~c.done, body, init)
+    return Solution(
+        X=c.X,
+        U=c.U,
+        K=c.K,
+        k=c.k,
+        cost=c.cost,
+        iterations=c.iteration,
+        converged=c.status == Status.CONVERGED,
+        status=c.status,
+        mu=c.mu,
+        history=c.history,
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "options"))
+def _solve(problem: Problem, x0, U0, params, options: Options) -> Solution:
+    inputs_ok = jnp.all(jnp.isfinite(x0)) & _all_finite(params) & jnp.all(jnp.isfinite(U0))
+    x0_safe = jnp.where(jnp.isfinite(x0), x0, 0.0)
+    X0, _ = rollout(problem, x0_safe, U0, params)
+    sol = iterate(problem, X0, U0, params, options, start_ok=inputs_ok)
+    # A non-finite start returns finite, unchanged inputs and status NONFINITE, so that a
+    # vmapped batch survives one bad member.
+    bad = sol.status == Status.NONFINITE
+    U0_safe = jnp.where(jnp.isfinite(U0), U0, 0.0)
+    return sol._replace(
+        X=jnp.where(bad, jnp.broadcast_to(x0_safe, sol.X.shape), sol.X),
+        U=jnp.where(bad, U0_safe, sol.U),
+        cost=jnp.where(bad, jnp.inf, sol.cost),
+    )
+
+
+def solve(problem: Problem, x0, U0, params=None, options: Options = Options()) -> Solution:
+    """Solve the optimal control problem from x0 with iLQR, starting from the inputs U0.
+
+    **Arguments**
+    - `problem`: a `jilqr.Problem`.
+    - `x0`: (n,) initial state.
+    - `U0`: (N, m) initial input sequence; the initial states are its rollout from x0.
+    - `params`: any pytree passed to the problem's functions, or ``None``.
+    - `options`: a `jilqr.Options`.
+
+    **Returns** a `jilqr.Solution`. Works with and without `jax.jit` and under `jax.vmap`
+    (over x0, U0 and params). Shape errors raise `ValueError` at trace time; a non-finite
+    x0, U0 or params gives ``status == Status.NONFINITE`` instead of NaNs.
+    """
+    if not isinstance(problem, Problem):
+        raise TypeError(f"problem must be a jilqr.Problem, got {type(problem).__name__}")
+    if not isinstance(options, Options):
+        raise TypeError(f"options must be a jilqr.Options, got {type(options).__name__}")
+    x0, U0 = validate(problem, x0, U0, params)
+    return _solve(problem, x0, U0, params, options)

@@ -1,0 +1,65 @@
+"""Static solver configuration."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+_TASSA_ALPHAS = tuple(float(a) for a in 10.0 ** np.linspace(0.0, -3.0, 11))
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """Every number of the solver, as keyword fields.
+
+    `Options` is hashable and passed to `jax.jit` as a static argument: two calls with
+    equal options and the same shapes share one compilation; changing a field compiles
+    once more for the new value.
+
+    - `max_iterations`: cap on iLQR iterations (200 in the paper).
+    - `tol`: absolute tolerance on the accepted cost decrease ``dcost`` (1e-4 in the paper).
+    - `mu_init`: initial state-space regularization mu of eq. 6 (0 in the paper).
+    - `mu_min`, `mu_max`, `delta_0`: the schedule of eq. 10, 11 (Tassa's 1e-6, 1e10, 1.6).
+    - `alphas`: step sizes of the line search of eq. 8, largest first
+      (Tassa's ``10**linspace(0, -3, 11)``).
+    - `z_min`: minimum ratio of actual to expected reduction (eq. 9) to accept a step.
+    - `accept_tol`: the paper's relaxed acceptance: also accept a step when
+      ``|dcost| < accept_tol``. ``None`` (default) turns it off; the paper uses 1e-3.
+    - `line_search`: ``"parallel"`` evaluates every alpha at once with `vmap`;
+      ``"staged"`` tries alpha = 1 first and runs the parallel search over the remaining
+      alphas only when the full step is rejected. Both accept the same alpha.
+    """
+
+    max_iterations: int = 200
+    tol: float = 1e-4
+    mu_init: float = 0.0
+    mu_min: float = 1e-6
+    mu_max: float = 1e10
+    delta_0: float = 1.6
+    alphas: tuple = _TASSA_ALPHAS
+    z_min: float = 0.0
+    accept_tol: float | None = None
+    line_search: str = "parallel"
+
+    def __post_init__(self):
+        object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        if not self.alphas or any(a <= 0 for a in self.alphas):
+            raise ValueError(f"alphas must be a non-empty set of positive numbers, got {self.alphas}")
+        if list(self.alphas) != sorted(self.alphas, reverse=True):
+            raise ValueError("alphas must be sorted from largest to smallest")
+        if self.line_search not in ("parallel", "staged"):
+            raise ValueError(f"line_search must be 'parallel' or 'staged', got {self.line_search!r}")
+        if self.delta_0 <= 1:
+            raise ValueError(f"delta_0 must be > 1, got {self.delta_0}")
+
+    def replace(self, **changes) -> "Options":
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def paper(cls, **changes) -> "Options":
+        """The paper's settings: mu_init 0, tol 1e-4, relaxed acceptance 1e-3, 200 iterations."""
+        base = cls(max_iterations=200, tol=1e-4, mu_init=0.0, accept_tol=1e-3)
+        return dataclasses.replace(base, **changes)

@@ -1,0 +1,137 @@
+"""The optimal control problem, its validation, rollouts and automatic derivatives."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """A discrete-time finite-horizon optimal control problem.
+
+    - `dynamics(x, u, params) -> x_next`: (n,), (m,) -> (n,).
+    - `running_cost(x, u, params) -> scalar`.
+    - `final_cost(x, params) -> scalar`.
+
+    All three are pure JAX functions; `params` is any pytree or ``None``. Derivatives are
+    taken with `jax.jacfwd` / `jax.hessian`; nobody writes them by hand. A `Problem` is
+    hashable (by the identity of its functions) and is a static argument of `jax.jit`.
+    """
+
+    dynamics: Callable[[Any, Any, Any], Any]
+    running_cost: Callable[[Any, Any, Any], Any]
+    final_cost: Callable[[Any, Any], Any]
+
+
+class Derivatives(NamedTuple):
+    """Derivatives along a trajectory of horizon N.
+
+    f_x (N, n, n), f_u (N, n, m), l_x (N, n), l_u (N, m), l_xx (N, n, n), l_uu (N, m, m),
+    l_ux (N, m, n), lf_x (n,), lf_xx (n, n).
+    """
+
+    f_x: jax.Array
+    f_u: jax.Array
+    l_x: jax.Array
+    l_u: jax.Array
+    l_xx: jax.Array
+    l_uu: jax.Array
+    l_ux: jax.Array
+    lf_x: jax.Array
+    lf_xx: jax.Array
+
+
+def validate(problem: Problem, x0, U0, params):
+    """Check shapes at trace time; raise `ValueError` naming expected and given shapes."""
+    x0 = jnp.asarray(x0)
+    U0 = jnp.asarray(U0)
+    if x0.ndim != 1:
+        raise ValueError(f"x0 must have shape (n,), got shape {x0.shape}")
+    if U0.ndim != 2 or U0.shape[0] < 1:
+        raise ValueError(f"U0 must have shape (N, m) with N >= 1, got shape {U0.shape}")
+    n, m = x0.shape[0], U0.shape[1]
+    dtype = jnp.result_type(x0.dtype, U0.dtype, jnp.float32)
+    x_s = jax.ShapeDtypeStruct((n,), dtype)
+    u_s = jax.ShapeDtypeStruct((m,), dtype)
+    out = jax.eval_shape(problem.dynamics, x_s, u_s, params)
+    if getattr(out, "shape", None) != (n,):
+        raise ValueError(
+            f"dynamics(x, u, params) must return shape ({n},) for x of shape ({n},) "
+            f"and u of shape ({m},), got {getattr(out, 'shape', type(out))}"
+        )
+    out = jax.eval_shape(problem.running_cost, x_s, u_s, params)
+    if getattr(out, "shape", None) != ():
+        raise ValueError(
+            f"running_cost(x, u, params) must return a scalar of shape (), got "
+            f"{getattr(out, 'shape', type(out))}"
+        )
+    out = jax.eval_shape(problem.final_cost, x_s, params)
+    if getattr(out, "shape", None) != ():
+        raise ValueError(
+            f"final_cost(x, params) must return a scalar of shape (), got "
+            f"{getattr(out, 'shape', type(out))}"
+        )
+    return x0.astype(dtype), U0.astype(dtype)
+
+
+def rollout(problem: Problem, x0, U, params):
+    """Open-loop rollout. Returns X (N+1, n) and the total cost."""
+
+    def step(x, u):
+        return problem.dynamics(x, u, params), (x, problem.running_cost(x, u, params))
+
+    x_final, (X, running) = jax.lax.scan(step, x0, U)
+    X = jnp.concatenate([X, x_final[None]], axis=0)
+    return X, jnp.sum(running) + problem.final_cost(x_final, params)
+
+
+def trajectory_cost(problem: Problem, X, U, params):
+    """Total cost of a given (X, U), without re-simulating."""
+    running = jax.vmap(problem.running_cost, in_axes=(0, 0, None))(X[:-1], U, params)
+    return jnp.sum(running) + problem.final_cost(X[-1], params)
+
+
+def _grad_and_hessian(fun):
+    """z -> (grad, hessian) of a scalar function in one forward-over-reverse pass."""
+    g = jax.grad(fun)
+
+    def both(z):
+        gz = g(z)
+        return gz, gz
+
+    def value(z):
+        H, gz = jax.jacfwd(both, has_aux=True)(z)
+        return gz, H
+
+    return value
+
+
+def derivatives(problem: Problem, X, U, params) -> Derivatives:
+    """Derivatives of dynamics and costs along (X, U), vmapped over the horizon."""
+    n = X.shape[-1]
+
+    f_x, f_u = jax.vmap(jax.jacfwd(problem.dynamics, argnums=(0, 1)), in_axes=(0, 0, None))(
+        X[:-1], U, params
+    )
+
+    def l_of_z(z):
+        return problem.running_cost(z[:n], z[n:], params)
+
+    Z = jnp.concatenate([X[:-1], U], axis=1)
+    l_z, l_zz = jax.vmap(_grad_and_hessian(l_of_z))(Z)
+    lf_x, lf_xx = _grad_and_hessian(lambda x: problem.final_cost(x, params))(X[-1])
+    return Derivatives(
+        f_x=f_x,
+        f_u=f_u,
+        l_x=l_z[:, :n],
+        l_u=l_z[:, n:],
+        l_xx=l_zz[:, :n, :n],
+        l_uu=l_zz[:, n:, n:],
+        l_ux=l_zz[:, n:, :n],
+        lf_x=lf_x,
+        lf_xx=lf_xx,
+    )

@@ -1,0 +1,207 @@
+"""The paper's acrobot (section 3.1): eq. 12 with Table 1, explicit Euler, dt = 0.005 s.
+
+State x = (q1, q2, dq1, dq2), with q1 measured from hanging down and q2 relative to link
+1; the single input is the torque at joint 2. The goal is x_des = (pi, 0, 0, 0), upright.
+
+Costs are the smooth-abs costs of eq. 13, 14 and the quadratic costs of eq. 15, 16, with
+angle errors wrapped to [-pi, pi). The input cost of eq. 13 is printed as
+``alpha^2 cosh(u/alpha - 1)``; that is a typo whose minimum sits at u = alpha. We use
+Tassa's ``alpha^2 (cosh(u/alpha) - 1)`` (see docs/reproduction.md).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .. import costs as _costs
+from .._problem import Problem
+
+DT = 0.005
+HORIZON = 1000
+
+
+class AcrobotParams(NamedTuple):
+    """Table 1 of the paper, g and the Euler step."""
+
+    I1: jax.Array
+    I2: jax.Array
+    m1: jax.Array
+    m2: jax.Array
+    l1: jax.Array
+    l2: jax.Array
+    lc1: jax.Array
+    lc2: jax.Array
+    g: jax.Array
+    dt: jax.Array
+
+
+class CostParams(NamedTuple):
+    """Weights of eq. 13-16: W (4,) diagonal, stateWeight, inputWeight,
+    stateWeightFinal, the smooth-abs / cosh scale alpha, and the goal x_des (4,)."""
+
+    W: jax.Array
+    state_weight: jax.Array
+    input_weight: jax.Array
+    final_weight: jax.Array
+    alpha: jax.Array
+    x_des: jax.Array
+
+
+class Params(NamedTuple):
+    model: AcrobotParams
+    cost: CostParams
+
+
+def _default_dtype():
+    return jnp.asarray(0.0).dtype
+
+
+def model_params(dtype=None) -> AcrobotParams:
+    dtype = dtype or _default_dtype()
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return AcrobotParams(
+        I1=f(0.7), I2=f(0.3), m1=f(1.0), m2=f(0.5), l1=f(1.0), l2=f(0.5),
+        lc1=f(0.4), lc2=f(0.5), g=f(9.81), dt=f(DT),
+    )
+
+
+def cost_params(dtype=None) -> CostParams:
+    dtype = dtype or _default_dtype()
+    return CostParams(
+        W=jnp.asarray([1.0, 1.0, 0.1, 0.1], dtype),
+        state_weight=jnp.asarray(0.01, dtype),
+        input_weight=jnp.asarray(0.001, dtype),
+        final_weight=jnp.asarray(100.0, dtype),
+        alpha=jnp.asarray(1.0, dtype),
+        x_des=jnp.asarray([jnp.pi, 0.0, 0.0, 0.0], dtype),
+    )
+
+
+def default_params(dtype=None) -> Params:
+    """The paper's parameters, in `dtype` (default: float64 under x64, else float32)."""
+    return Params(model_params(dtype), cost_params(dtype))
+
+
+def x0(dtype=None) -> jax.Array:
+    """Hanging down at rest."""
+    return jnp.zeros(4, dtype or _default_dtype())
+
+
+def _coefficients(p: AcrobotParams):
+    a1 = p.I1 + p.m1 * p.lc1**2 + p.I2 + p.m2 * (p.l1**2 + p.lc2**2)
+    a2 = p.m2 * p.l1 * p.lc2
+    a3 = p.I2 + p.m2 * p.lc2**2
+    a4 = p.g * (p.m1 * p.lc1 + p.m2 * p.l1)
+    a5 = p.g * p.m2 * p.lc2
+    return a1, a2, a3, a4, a5
+
+
+def mass_matrix(q, p: AcrobotParams) -> jax.Array:
+    """M(q) of eq. 12, (2, 2)."""
+    a1, a2, a3, _, _ = _coefficients(p)
+    c2 = jnp.cos(q[1])
+    return jnp.array([[a1 + 2 * a2 * c2, a3 + a2 * c2], [a3 + a2 * c2, a3 + 0 * c2]])
+
+
+def accelerations(x, u, p: AcrobotParams) -> jax.Array:
+    """q_ddot = M(q)^-1 ((0, tau) - c(q, dq) - e(q)), eq. 12."""
+    a1, a2, a3, a4, a5 = _coefficients(p)
+    q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
+    s1, s2, c2 = jnp.sin(q1), jnp.sin(q2), jnp.cos(q2)
+    s12 = jnp.sin(q1 + q2)
+    m11 = a1 + 2 * a2 * c2
+    m12 = a3 + a2 * c2
+    m22 = a3
+    c_1 = -a2 * s2 * dq2 * (2 * dq1 + dq2)
+    c_2 = a2 * s2 * dq1**2
+    e_1 = a4 * s1 + a5 * s12
+    e_2 = a5 * s12
+    r1 = -c_1 - e_1
+    r2 = u[0] - c_2 - e_2
+    det = m11 * m22 - m12 * m12
+    ddq1 = (m22 * r1 - m12 * r2) / det
+    ddq2 = (-m12 * r1 + m11 * r2) / det
+    return jnp.stack([ddq1, ddq2])
+
+
+def continuous_dynamics(x, u, p: AcrobotParams) -> jax.Array:
+    return jnp.concatenate([x[2:], accelerations(x, u, p)])
+
+
+def dynamics(x, u, params: Params) -> jax.Array:
+    """Explicit Euler step: x + dt * (dq, q_ddot)."""
+    p = params.model
+    return x + p.dt * continuous_dynamics(x, u, p)
+
+
+def energy(x, p: AcrobotParams) -> jax.Array:
+    """Total mechanical energy (zero potential at the pivot)."""
+    M = mass_matrix(x[:2], p)
+    dq = x[2:]
+    kinetic = 0.5 * dq @ M @ dq
+    _, _, _, a4, a5 = _coefficients(p)
+    potential = -a4 * jnp.cos(x[0]) - a5 * jnp.cos(x[0] + x[1])
+    return kinetic + potential
+
+
+def link_positions(x, p: AcrobotParams):
+    """Elbow and tip positions (x right, y up), for plots: returns (2,), (2,)."""
+    q1, q2 = x[..., 0], x[..., 1]
+    elbow = jnp.stack([p.l1 * jnp.sin(q1), -p.l1 * jnp.cos(q1)], axis=-1)
+    tip = elbow + jnp.stack([p.l2 * jnp.sin(q1 + q2), -p.l2 * jnp.cos(q1 + q2)], axis=-1)
+    return elbow, tip
+
+
+def state_error(x, x_des) -> jax.Array:
+    """x - x_des with both angle errors wrapped to [-pi, pi) (section 3.1)."""
+    e = x - x_des
+    return jnp.concatenate([_costs.wrap(e[:2]), e[2:]])
+
+
+def position_error(x, x_des=None) -> jax.Array:
+    """||(wrap(q1 - pi), wrap(q2))||: the MPC stopping measure of section 3.2."""
+    if x_des is None:
+        x_des = jnp.asarray([jnp.pi, 0.0, 0.0, 0.0], x.dtype)
+    return jnp.linalg.norm(state_error(x, x_des)[..., :2])
+
+
+def running_cost(x, u, params: Params):
+    """Eq. 13 (with Tassa's cosh input cost)."""
+    c = params.cost
+    e = state_error(x, c.x_des)
+    return c.state_weight * _costs.smooth_abs(e, c.W, c.alpha) + c.input_weight * _costs.cosh_input(u, c.alpha)
+
+
+def final_cost(x, params: Params):
+    """Eq. 14."""
+    c = params.cost
+    return c.final_weight * _costs.smooth_abs(state_error(x, c.x_des), c.W, c.alpha)
+
+
+def running_cost_quadratic(x, u, params: Params):
+    """Eq. 15."""
+    c = params.cost
+    e = state_error(x, c.x_des)
+    return c.state_weight * _costs.weighted_square(e, c.W) + c.input_weight * _costs.quadratic_input(u)
+
+
+def final_cost_quadratic(x, params: Params):
+    """Eq. 16."""
+    c = params.cost
+    return c.final_weight * _costs.weighted_square(state_error(x, c.x_des), c.W)
+
+
+SMOOTH_ABS = Problem(dynamics, running_cost, final_cost)
+QUADRATIC = Problem(dynamics, running_cost_quadratic, final_cost_quadratic)
+
+
+def problem(cost: str = "smooth-abs") -> Problem:
+    """The acrobot swing-up problem with ``cost`` in {"smooth-abs", "quadratic"}."""
+    if cost == "smooth-abs":
+        return SMOOTH_ABS
+    if cost == "quadratic":
+        return QUADRATIC
+    raise ValueError(f"cost must be 'smooth-abs' or 'quadratic', got {cost!r}")
