@@ -1,0 +1,242 @@
+"""The core solver: LQ optimality, monotone cost, options, transformations, bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import jilqr
+from jilqr._ilqr import _solve
+from jilqr._lqr import backward_pass
+
+from helpers import LQ, PENDULUM, lq_kkt_solution, pendulum_params, random_lq
+
+ONE_STEP = jilqr.Options(max_iterations=1)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    n=st.integers(1, 4),
+    m=st.integers(1, 3),
+    N=st.integers(1, 6),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_lq_one_iteration_reaches_kkt_optimum(n, m, N, seed):
+    rng = np.random.default_rng(seed)
+    p = random_lq(rng, n, m)
+    x0 = rng.normal(size=n)
+    U0 = 3.0 * rng.normal(size=(N, m))
+    X_star, U_star, cost_star = lq_kkt_solution(p, x0, N)
+    sol = jilqr.solve(LQ, x0, U0, jax.tree.map(jnp.asarray, p), ONE_STEP)
+    assert bool(sol.history.accepted[0])
+    assert float(sol.history.alpha[0]) == 1.0
+    np.testing.assert_allclose(sol.U, U_star, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(sol.X, X_star, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(float(sol.cost), cost_star, rtol=1e-8, atol=1e-8)
+    # The quadratic model is exact: actual reduction == expected reduction.
+    np.testing.assert_allclose(
+        float(sol.history.actual_reduction[0]), float(sol.history.expected_reduction[0]), rtol=1e-6, atol=1e-9
+    )
+
+
+def test_lq_converges_after_exact_step():
+    rng = np.random.default_rng(0)
+    p = jax.tree.map(jnp.asarray, random_lq(rng, 3, 2))
+    sol = jilqr.solve(LQ, jnp.ones(3), jnp.zeros((5, 2)), p)
+    assert sol.status_name == "converged"
+    assert int(sol.iterations) <= 3
+
+
+def test_general_and_scalar_input_paths_agree():
+    """The m == 1 closed form is selected automatically; it must match the Cholesky path."""
+    rng = np.random.default_rng(1)
+    p = jax.tree.map(jnp.asarray, random_lq(rng, 4, 1))
+    X = jnp.asarray(rng.normal(size=(7, 4)))
+    U = jnp.asarray(rng.normal(size=(6, 1)))
+    d = jilqr.derivatives(LQ, X, U, p)
+    for mu in (0.0, 0.3):
+        a = backward_pass(d, mu)
+        b = backward_pass(d, mu, general=True)
+        for x, y in zip(a, b):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+
+
+def test_regularization_is_state_space():
+    """Eq. 6: with f_u = B, mu adds mu * B^T B to Q_uu (not mu * I)."""
+    rng = np.random.default_rng(2)
+    p = jax.tree.map(jnp.asarray, random_lq(rng, 3, 2))
+    X = jnp.asarray(rng.normal(size=(2, 3)))
+    U = jnp.asarray(rng.normal(size=(1, 2)))
+    d = jilqr.derivatives(LQ, X, U, p)
+    mu = 0.7
+    bp = backward_pass(d, mu)
+    B = np.asarray(p["B"])
+    Vxx = np.asarray(p["Qf"])
+    Vx = np.asarray(p["Qf"] @ X[1] + p["qf"])
+    l_u = np.asarray(d.l_u[0])
+    Quu_reg = np.asarray(p["R"]) + B.T @ (Vxx + mu * np.eye(3)) @ B
+    k = -np.linalg.solve(Quu_reg, l_u + B.T @ Vx)
+    np.testing.assert_allclose(bp.k[0], k, rtol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    return PENDULUM, pendulum_params()
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.floats(0.0, 3.0))
+def test_cost_is_monotone_without_relaxed_acceptance(pendulum, seed, scale):
+    problem, p = pendulum
+    U0 = scale * jax.random.normal(jax.random.PRNGKey(seed), (40, 1))
+    sol = jilqr.solve(problem, jnp.zeros(2), U0, p, jilqr.Options(max_iterations=60))
+    it = int(sol.iterations)
+    costs = np.asarray(sol.history.cost[:it])
+    _, cost0 = jilqr.rollout(problem, jnp.zeros(2), U0, p)
+    assert np.all(np.diff(np.concatenate([[float(cost0)], costs])) <= 1e-12)
+    acc = np.asarray(sol.history.accepted[:it])
+    assert np.all(np.asarray(sol.history.actual_reduction[:it])[acc] >= 0)
+
+
+def test_solve_under_vmap_equals_per_element(pendulum):
+    problem, p = pendulum
+    x0s = jnp.stack([jnp.zeros(2), jnp.array([0.3, 0.0]), jnp.array([-0.5, 1.0])])
+    U0 = jnp.zeros((40, 1))
+    opts = jilqr.Options(max_iterations=80)
+    batched = jax.vmap(lambda x0: jilqr.solve(problem, x0, U0, p, opts))(x0s)
+    for b in range(3):
+        single = jilqr.solve(problem, x0s[b], U0, p, opts)
+        assert int(batched.iterations[b]) == int(single.iterations)
+        np.testing.assert_allclose(batched.U[b], single.U, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(batched.cost[b], single.cost, rtol=1e-12)
+
+
+def test_vmap_over_params_and_U0(pendulum):
+    problem, p = pendulum
+    ps = jax.tree.map(lambda v: jnp.stack([v, v]), p)
+    ps["mass"] = jnp.array([1.0, 1.5])
+    U0s = jnp.stack([jnp.zeros((40, 1)), 0.5 * jnp.ones((40, 1))])
+    opts = jilqr.Options(max_iterations=80)
+    batched = jax.vmap(lambda U0, pp: jilqr.solve(problem, jnp.zeros(2), U0, pp, opts))(U0s, ps)
+    for b in range(2):
+        pb = jax.tree.map(lambda v: v[b], ps)
+        single = jilqr.solve(problem, jnp.zeros(2), U0s[b], pb, opts)
+        np.testing.assert_allclose(batched.U[b], single.U, rtol=1e-10, atol=1e-12)
+
+
+def test_jit_of_solve_and_no_recompile(pendulum):
+    problem, p = pendulum
+    opts = jilqr.Options(max_iterations=30)
+    f = jax.jit(lambda x0: jilqr.solve(problem, x0, jnp.zeros((20, 1)), p, opts).cost)
+    f(jnp.zeros(2)).block_until_ready()
+    f(jnp.ones(2)).block_until_ready()
+    assert f._cache_size() == 1
+    jilqr.solve(problem, jnp.zeros(2), jnp.zeros((20, 1)), p, opts)
+    before = _solve._cache_size()
+    jilqr.solve(problem, jnp.ones(2), jnp.ones((20, 1)), p, opts)
+    jilqr.solve(problem, jnp.ones(2), jnp.ones((20, 1)), p, jilqr.Options(max_iterations=30))
+    assert _solve._cache_size() == before
+
+
+def test_options_are_keywords_and_paper_preset():
+    o = jilqr.Options.paper()
+    assert (o.mu_init, o.tol, o.accept_tol, o.max_iterations) == (0.0, 1e-4, 1e-3, 200)
+    assert len(o.alphas) == 11 and o.alphas[0] == 1.0 and abs(o.alphas[-1] - 1e-3) < 1e-15
+    assert jilqr.Options().accept_tol is None
+    assert (jilqr.Options().delta_0, jilqr.Options().mu_min, jilqr.Options().mu_max) == (1.6, 1e-6, 1e10)
+    assert jilqr.Options(max_iterations=7).max_iterations == 7
+    with pytest.raises(ValueError, match="sorted"):
+        jilqr.Options(alphas=(0.1, 1.0))
+    with pytest.raises(ValueError, match="line_search"):
+        jilqr.Options(line_search="nope")
+
+
+def test_max_iterations_status(pendulum):
+    problem, p = pendulum
+    sol = jilqr.solve(problem, jnp.zeros(2), jnp.zeros((40, 1)), p, jilqr.Options(max_iterations=2))
+    assert int(sol.iterations) == 2
+    assert sol.status_name == "max_iterations"
+    assert not bool(sol.converged)
+
+
+def test_regularization_limit_status():
+    """Every trial step makes the cost NaN: each is rejected and mu climbs past mu_max."""
+
+    def dyn(x, u, p):
+        return x + u
+
+    def run(x, u, p):
+        return jnp.sum((u - 1.0) ** 2) + jnp.where(u[0] == 0.0, 0.0, jnp.nan)
+
+    def fin(x, p):
+        return jnp.sum(x**2)
+
+    problem = jilqr.Problem(dyn, run, fin)
+    sol = jilqr.solve(problem, 3.0 * jnp.ones(1), jnp.zeros((3, 1)), None)
+    assert sol.status_name == "regularization_limit"
+    assert float(sol.mu) > 1e10
+    assert not np.any(np.asarray(sol.history.accepted))
+    assert 5 < int(sol.iterations) < 40
+    np.testing.assert_array_equal(sol.U, np.zeros((3, 1)))
+    assert np.isfinite(float(sol.cost))
+
+
+def test_staged_line_search_matches_parallel(pendulum):
+    problem, p = pendulum
+    U0 = jnp.zeros((40, 1))
+    a = jilqr.solve(problem, jnp.zeros(2), U0, p, jilqr.Options(max_iterations=80))
+    b = jilqr.solve(problem, jnp.zeros(2), U0, p, jilqr.Options(max_iterations=80, line_search="staged"))
+    assert int(a.iterations) == int(b.iterations)
+    np.testing.assert_allclose(a.history.alpha, b.history.alpha, rtol=1e-12)
+    np.testing.assert_allclose(a.U, b.U, rtol=1e-10, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_wrong_shapes_raise_value_error(pendulum):
+    problem, p = pendulum
+    with pytest.raises(ValueError, match=r"x0 must have shape \(n,\), got shape \(2, 1\)"):
+        jilqr.solve(problem, jnp.zeros((2, 1)), jnp.zeros((10, 1)), p)
+    with pytest.raises(ValueError, match=r"U0 must have shape \(N, m\)"):
+        jilqr.solve(problem, jnp.zeros(2), jnp.zeros(10), p)
+    with pytest.raises(ValueError, match=r"dynamics.*shape \(3,\).*got \(2,\)"):
+        jilqr.solve(problem, jnp.zeros(3), jnp.zeros((10, 1)), p)
+
+    bad_cost = jilqr.Problem(problem.dynamics, lambda x, u, p: x * u[0], problem.final_cost)
+    with pytest.raises(ValueError, match=r"running_cost.*scalar.*got \(2,\)"):
+        jilqr.solve(bad_cost, jnp.zeros(2), jnp.zeros((10, 1)), p)
+    bad_final = jilqr.Problem(problem.dynamics, problem.running_cost, lambda x, p: x)
+    with pytest.raises(ValueError, match=r"final_cost.*scalar"):
+        jilqr.solve(bad_final, jnp.zeros(2), jnp.zeros((10, 1)), p)
+    with pytest.raises(TypeError):
+        jilqr.solve(problem, jnp.zeros(2), jnp.zeros((10, 1)), p, options={"tol": 1})
+
+
+def test_nonfinite_x0_and_params_give_status(pendulum):
+    problem, p = pendulum
+    U0 = 0.1 * jnp.ones((20, 1))
+    sol = jilqr.solve(problem, jnp.array([jnp.nan, 0.0]), U0, p)
+    assert sol.status_name == "nonfinite"
+    assert not bool(sol.converged)
+    assert np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))
+    np.testing.assert_array_equal(sol.U, U0)
+    bad_p = dict(p, g=jnp.asarray(jnp.inf))
+    sol = jilqr.solve(problem, jnp.zeros(2), U0, bad_p)
+    assert sol.status_name == "nonfinite"
+    assert np.all(np.isfinite(sol.X))
+    np.testing.assert_array_equal(sol.U, U0)
+
+
+def test_vmapped_batch_survives_one_bad_member(pendulum):
+    problem, p = pendulum
+    x0s = jnp.array([[0.0, 0.0], [jnp.nan, 0.0], [0.2, 0.0]])
+    U0 = jnp.zeros((20, 1))
+    opts = jilqr.Options(max_iterations=50)
+    sol = jax.vmap(lambda x0: jilqr.solve(problem, x0, U0, p, opts))(x0s)
+    assert [int(s) for s in sol.status] == [0, 3, 0]
+    assert np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))
+    good = jilqr.solve(problem, x0s[2], U0, p, opts)
+    np.testing.assert_allclose(sol.U[2], good.U, rtol=1e-10, atol=1e-12)
