@@ -12,3 +12,6 @@ from ._solution import Solution as Solution
 from ._solution import Status as Status
 
 __version__ = "0.1.0"
+
+from . import mpc as mpc  # noqa: E402
+from ._mpc import MPCOptions as MPCOptions  # noqa: E402

@@ -22,10 +22,11 @@ class LineSearchResult(NamedTuple):
     found: jax.Array
 
 
-def forward_pass(problem: Problem, X, U, K, k, alpha, params):
+def forward_pass(problem: Problem, X, U, K, k, alpha, params, x_start=None):
     """Eq. 8: u^_i = u_i + alpha k_i + K_i (x^_i - x_i), x^_{i+1} = f(x^_i, u^_i).
 
-    Returns X^ (N+1, n), U^ (N, m) and the total cost.
+    The rollout starts at `x_start` (default X[0], eq. 5a). Returns X^ (N+1, n),
+    U^ (N, m) and the total cost.
     """
 
     def step(x, inputs):
@@ -33,7 +34,8 @@ def forward_pass(problem: Problem, X, U, K, k, alpha, params):
         u = u_bar + alpha * k_i + jnp.sum(K_i * (x - x_bar)[None, :], axis=1)
         return problem.dynamics(x, u, params), (x, u, problem.running_cost(x, u, params))
 
-    x_final, (X_new, U_new, running) = jax.lax.scan(step, X[0], (X[:-1], U, K, k))
+    x_first = X[0] if x_start is None else x_start
+    x_final, (X_new, U_new, running) = jax.lax.scan(step, x_first, (X[:-1], U, K, k))
     cost = jnp.sum(running) + problem.final_cost(x_final, params)
     return jnp.concatenate([X_new, x_final[None]], axis=0), U_new, cost
 

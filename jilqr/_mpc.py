@@ -1,0 +1,356 @@
+"""Receding-horizon control (section 3.2 of the paper) around the iLQR iteration.
+
+One MPC step (a) optimizes the plan with iLQR from its warm start, mu reset to
+`solver.mu_init`; (b) applies the first input, plus optional Gaussian noise, to the
+plant; (c) shifts the plan one step for the next step. The closed loop is a
+`lax.while_loop` with fixed-size, padded logs, so it is jittable and vmappable over seeds.
+
+Warm starts (see docs/reproduction.md for the measurements):
+
+- ``"shift"``: the paper's pseudo-code, literally: shift states and inputs, overwrite the
+  first state with the measured one, append f(x_N, u_last) repeating the last input. The
+  resulting trajectory is not dynamically consistent; its cost is the cost of the stitched
+  trajectory, which under input noise no real rollout can match, so iLQR rejects every
+  step and mu explodes.
+- ``"feedback"`` (default): roll the shifted plan out from the measured state under the
+  feedback law u_i = u_bar_{i+1} + K_{i+1} (x_i - x_bar_{i+1}), with gains from a fresh
+  backward pass on the shifted plan (``feedback_gains="fresh"``) or the previous solve's
+  gains shifted by one step (``"shifted"``). The warm start is then a real rollout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._ilqr import iterate
+from ._linesearch import forward_pass
+from ._lqr import backward_pass
+from ._options import Options
+from ._problem import Problem, derivatives, rollout
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCOptions:
+    """Static configuration of the MPC loop.
+
+    - `solver`: `Options` of each step's iLQR (default: the paper's preset, relaxed
+      acceptance on).
+    - `warm_start`: ``"feedback"`` (default) or ``"shift"``.
+    - `feedback_gains`: ``"fresh"`` (default) or ``"shifted"``, for the feedback warm start.
+    - `overwrite_first_input`: the paper's pseudo-code also sets the first input of the
+      shifted plan to the input just applied; off by default (see docs/reproduction.md).
+    - `max_steps`: cap on MPC steps (the paper: horizon + 500; ``None`` means that).
+    - `goal_tol`: stop when ``error_fn(x) < goal_tol`` (0.01 in the paper).
+    - `error_fn`: x -> scalar distance to the goal; ``None`` never stops early.
+    """
+
+    solver: Options = Options.paper()
+    warm_start: str = "feedback"
+    feedback_gains: str = "fresh"
+    overwrite_first_input: bool = False
+    max_steps: int | None = None
+    goal_tol: float = 0.01
+    error_fn: Callable | None = None
+
+    def __post_init__(self):
+        if self.warm_start not in ("feedback", "shift"):
+            raise ValueError(f"warm_start must be 'feedback' or 'shift', got {self.warm_start!r}")
+        if self.feedback_gains not in ("fresh", "shifted"):
+            raise ValueError(f"feedback_gains must be 'fresh' or 'shifted', got {self.feedback_gains!r}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+    def replace(self, **changes) -> "MPCOptions":
+        return dataclasses.replace(self, **changes)
+
+    def steps_for(self, horizon: int) -> int:
+        return horizon + 500 if self.max_steps is None else self.max_steps
+
+
+class MPCState(NamedTuple):
+    """What carries from one MPC step to the next.
+
+    - `X`: (N+1, n) warm-start plan states, `X[0]` the measured state.
+    - `U`: (N, m) warm-start plan inputs.
+    - `K`: (N, m, n) gains of the last solve, aligned with the plan.
+    - `x`: (n,) measured plant state.
+    """
+
+    X: jax.Array
+    U: jax.Array
+    K: jax.Array
+    x: jax.Array
+
+
+class StepInfo(NamedTuple):
+    """What one MPC step records."""
+
+    x: jax.Array  # (n,) plant state after the step
+    u: jax.Array  # (m,) applied input (with noise)
+    iterations: jax.Array
+    mu: jax.Array  # final mu of the step's iLQR
+    alpha: jax.Array  # last accepted step size of the step's iLQR (NaN if none)
+    cost: jax.Array  # cost of the optimized plan
+    status: jax.Array
+
+
+def initial_guess(kind, horizon: int, m: int = 1, dtype=None) -> jax.Array:
+    """Initial input sequence (horizon, m): ``"zero"``, ``"sine"`` or ``"square"``
+    (unit amplitude, period equal to the horizon, section 3.3.1), or any array."""
+    dtype = dtype or jnp.asarray(0.0).dtype
+    if not isinstance(kind, str):
+        U = jnp.asarray(kind, dtype)
+        if U.shape != (horizon, m):
+            raise ValueError(f"initial guess must have shape ({horizon}, {m}), got {U.shape}")
+        return U
+    t = np.arange(horizon) / horizon
+    if kind == "zero":
+        u = np.zeros(horizon)
+    elif kind == "sine":
+        u = np.sin(2 * np.pi * t)
+    elif kind == "square":
+        u = np.where(np.sin(2 * np.pi * t) >= 0, 1.0, -1.0)
+    else:
+        raise ValueError(f"initial guess must be 'zero', 'sine', 'square' or an array, got {kind!r}")
+    return jnp.asarray(np.repeat(u[:, None], m, axis=1), dtype)
+
+
+def init_state(problem: Problem, x0, U_init, params) -> MPCState:
+    """The first plan: the rollout of U_init from x0."""
+    X, _ = rollout(problem, x0, U_init, params)
+    N, m = U_init.shape
+    return MPCState(X=X, U=U_init, K=jnp.zeros((N, m, x0.shape[0]), X.dtype), x=x0)
+
+
+def _last_accepted_alpha(history, iterations):
+    idx = jnp.arange(history.alpha.shape[0])
+    valid = history.accepted & (idx < iterations)
+    last = jnp.max(jnp.where(valid, idx, -1))
+    return jnp.where(last >= 0, history.alpha[jnp.maximum(last, 0)], jnp.nan)
+
+
+def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPCOptions,
+         plant: Callable | None = None, plant_params=None):
+    """One MPC step; returns (next MPCState, StepInfo, Solution). Traceable."""
+    plant = problem.dynamics if plant is None else plant
+    plant_params = params if plant_params is None else plant_params
+    # (a) optimize from the warm start, mu reset
+    sol = iterate(problem, state.X, state.U, params, options.solver, mu=options.solver.mu_init)
+    # (b) apply the first input, with noise, to the plant
+    u = sol.U[0] + noise_std * jax.random.normal(key, sol.U[0].shape, sol.U.dtype)
+    x_next = plant(state.x, u, plant_params)
+    # (c) shift the plan
+    x_tail = problem.dynamics(sol.X[-1], sol.U[-1], params)
+    X_shift = jnp.concatenate([sol.X[1:], x_tail[None]], axis=0)
+    U_shift = jnp.concatenate([sol.U[1:], sol.U[-1:]], axis=0)
+    K_shift = jnp.concatenate([sol.K[1:], sol.K[-1:]], axis=0)
+    if options.overwrite_first_input:
+        U_shift = U_shift.at[0].set(sol.U[0])
+    if options.warm_start == "shift":
+        new = MPCState(X=X_shift.at[0].set(x_next), U=U_shift, K=K_shift, x=x_next)
+    else:
+        K = K_shift
+        if options.feedback_gains == "fresh":
+            bp = backward_pass(derivatives(problem, X_shift, U_shift, params), 0.0)
+            K = jnp.where(bp.ok, bp.K, K_shift)
+        zero_k = jnp.zeros_like(U_shift)
+        X_new, U_new, _ = forward_pass(problem, X_shift, U_shift, K, zero_k, 0.0, params, x_start=x_next)
+        ok = jnp.all(jnp.isfinite(X_new)) & jnp.all(jnp.isfinite(U_new))
+        X_fallback = X_shift.at[0].set(x_next)
+        new = MPCState(
+            X=jnp.where(ok, X_new, X_fallback), U=jnp.where(ok, U_new, U_shift), K=K, x=x_next
+        )
+    info = StepInfo(
+        x=x_next,
+        u=u,
+        iterations=sol.iterations,
+        mu=sol.mu,
+        alpha=_last_accepted_alpha(sol.history, sol.iterations),
+        cost=sol.cost,
+        status=sol.status,
+    )
+    return new, info, sol
+
+
+class MPCLog(NamedTuple):
+    """Padded per-step records of a closed loop of at most S steps.
+
+    `x` is (S+1, n) with `x[0]` the initial state; the rest are (S, ...) and hold the
+    `StepInfo` fields. Entries past `MPCResult.steps` are padding (NaN / -1).
+    """
+
+    x: jax.Array
+    u: jax.Array
+    iterations: jax.Array
+    mu: jax.Array
+    alpha: jax.Array
+    cost: jax.Array
+    status: jax.Array
+
+
+class LoopCarry(NamedTuple):
+    state: MPCState
+    step: jax.Array
+    done: jax.Array
+    reached: jax.Array
+    error: jax.Array
+    log: MPCLog
+
+
+class MPCResult(NamedTuple):
+    """A closed-loop run.
+
+    - `log`: the padded `MPCLog`.
+    - `steps`: number of MPC steps run.
+    - `reached`: whether ``error_fn(x) < goal_tol`` was reached.
+    - `final_error`: ``error_fn`` of the final state (NaN without error_fn).
+    - `first_iterations`: iLQR iterations of the first (cold) solve.
+    - `state`: the final `MPCState`.
+    """
+
+    log: MPCLog
+    steps: jax.Array
+    reached: jax.Array
+    final_error: jax.Array
+    first_iterations: jax.Array
+    state: MPCState
+
+    @property
+    def X(self):
+        """(steps+1, n) closed-loop states (only for an unbatched, concrete result)."""
+        return self.log.x[: int(self.steps) + 1]
+
+    @property
+    def U(self):
+        return self.log.u[: int(self.steps)]
+
+
+def _error(options: MPCOptions, x):
+    if options.error_fn is None:
+        return jnp.asarray(jnp.nan, x.dtype)
+    return options.error_fn(x)
+
+
+def _loop_init(problem, x0, U_init, params, options: MPCOptions) -> LoopCarry:
+    N, m = U_init.shape
+    S = options.steps_for(N)
+    n = x0.shape[0]
+    dtype = x0.dtype
+    state = init_state(problem, x0, U_init, params)
+    err = _error(options, x0)
+    reached = err < options.goal_tol if options.error_fn is not None else jnp.array(False)
+    nan = functools.partial(jnp.full, dtype=dtype, fill_value=jnp.nan)
+    log = MPCLog(
+        x=nan((S + 1, n)).at[0].set(x0),
+        u=nan((S, m)),
+        iterations=jnp.full((S,), -1, jnp.int32),
+        mu=nan((S,)),
+        alpha=nan((S,)),
+        cost=nan((S,)),
+        status=jnp.full((S,), -1, jnp.int32),
+    )
+    return LoopCarry(state, jnp.asarray(0, jnp.int32), reached, reached, err, log)
+
+
+def _loop_advance(problem, carry: LoopCarry, stop_at, params, key, noise_std, options: MPCOptions,
+                  plant, plant_params) -> LoopCarry:
+    S = carry.log.u.shape[0]
+
+    def cond(c):
+        return ~c.done & (c.step < stop_at)
+
+    def body(c: LoopCarry) -> LoopCarry:
+        k = jax.random.fold_in(key, c.step)  # chunking-independent noise
+        state, info, _ = step(problem, c.state, params, k, noise_std, options, plant, plant_params)
+        i = c.step
+        log = c.log
+        log = MPCLog(
+            x=log.x.at[i + 1].set(info.x),
+            u=log.u.at[i].set(info.u),
+            iterations=log.iterations.at[i].set(info.iterations),
+            mu=log.mu.at[i].set(info.mu),
+            alpha=log.alpha.at[i].set(info.alpha),
+            cost=log.cost.at[i].set(info.cost),
+            status=log.status.at[i].set(info.status),
+        )
+        err = _error(options, info.x)
+        reached = (err < options.goal_tol) if options.error_fn is not None else jnp.array(False)
+        finite = jnp.all(jnp.isfinite(info.x))
+        done = reached | (i + 1 >= S) | ~finite
+        return LoopCarry(state, i + 1, done, reached, err, log)
+
+    return jax.lax.while_loop(cond, body, carry)
+
+
+def _loop_result(carry: LoopCarry) -> MPCResult:
+    return MPCResult(
+        log=carry.log,
+        steps=carry.step,
+        reached=carry.reached,
+        final_error=carry.error,
+        first_iterations=carry.log.iterations[0],
+        state=carry.state,
+    )
+
+
+loop_init = jax.jit(_loop_init, static_argnames=("problem", "options"))
+loop_advance = jax.jit(_loop_advance, static_argnames=("problem", "options", "plant"))
+loop_result = jax.jit(_loop_result)
+
+
+def _as_inputs(problem, x0, U_init, noise_std, key):
+    x0 = jnp.asarray(x0)
+    U_init = jnp.asarray(U_init, x0.dtype)
+    if x0.ndim != 1:
+        raise ValueError(f"x0 must have shape (n,), got shape {x0.shape}")
+    if U_init.ndim != 2:
+        raise ValueError(f"U_init must have shape (N, m), got shape {U_init.shape}")
+    key = jax.random.PRNGKey(0) if key is None else key
+    return x0, U_init, jnp.asarray(noise_std, x0.dtype), key
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "options", "plant"))
+def _run(problem, x0, U_init, params, key, noise_std, options, plant, plant_params):
+    carry = _loop_init(problem, x0, U_init, params, options)
+    carry = _loop_advance(problem, carry, jnp.iinfo(jnp.int32).max, params, key, noise_std, options,
+                          plant, plant_params)
+    return _loop_result(carry)
+
+
+def run(problem: Problem, x0, U_init, params=None, *, key=None, noise_std=0.0,
+        options: MPCOptions = MPCOptions(), plant: Callable | None = None, plant_params=None) -> MPCResult:
+    """Run the closed loop from x0 with initial plan inputs U_init (N, m).
+
+    Stops when ``options.error_fn(x) < options.goal_tol`` or after
+    ``options.steps_for(N)`` steps. `key` seeds the input noise of std `noise_std`
+    (a traced value: sweeps over it do not recompile). The plant defaults to the model
+    (`problem.dynamics` with `params`). Jittable and vmappable over x0, U_init, params,
+    key and noise_std.
+    """
+    x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
+    return _run(problem, x0, U_init, params, key, noise_std, options, plant, plant_params)
+
+
+def run_chunked(problem: Problem, x0, U_init, params=None, *, key=None, noise_std=0.0,
+                options: MPCOptions = MPCOptions(), plant=None, plant_params=None,
+                chunk: int = 50, callback: Callable[[int, int], None] | None = None) -> MPCResult:
+    """`run` in chunks of `chunk` MPC steps, calling ``callback(steps_done, max_steps)``
+    between chunks (for progress bars). The result is identical to `run`'s."""
+    x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
+    carry = loop_init(problem, x0, U_init, params, options)
+    S = options.steps_for(U_init.shape[0])
+    while True:
+        stop_at = jnp.asarray(min(int(carry.step) + chunk, S), jnp.int32)
+        carry = loop_advance(problem, carry, stop_at, params, key, noise_std, options, plant, plant_params)
+        steps = int(carry.step)
+        if callback is not None:
+            callback(steps, S)
+        if bool(carry.done) or steps >= S:
+            break
+    return loop_result(carry)
