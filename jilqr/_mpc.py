@@ -115,7 +115,7 @@ def initial_guess(kind, horizon: int, m: int = 1, dtype=None) -> jax.Array:
     elif kind == "sine":
         u = np.sin(2 * np.pi * t)
     elif kind == "square":
-        u = np.where(np.sin(2 * np.pi * t) >= 0, 1.0, -1.0)
+        u = np.where(t < 0.5, 1.0, -1.0)  # the sign of the sine, without round-off at t = 1/2
     else:
         raise ValueError(f"initial guess must be 'zero', 'sine', 'square' or an array, got {kind!r}")
     return jnp.asarray(np.repeat(u[:, None], m, axis=1), dtype)
