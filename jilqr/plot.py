@@ -12,7 +12,8 @@ import numpy as np
 def _plt():
     import matplotlib
 
-    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+    # "inline" is how matplotlib >= 3.9 names the notebook backend after %matplotlib inline
+    if matplotlib.get_backend().lower() not in ("agg", "inline", "module://matplotlib_inline.backend_inline"):
         try:
             matplotlib.use("Agg")
         except Exception:  # pragma: no cover - an interactive backend already in use
