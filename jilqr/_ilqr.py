@@ -8,6 +8,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._adjoint import AbstractAdjoint, ImplicitAdjoint, implicit_solution
 from ._linesearch import LineSearchResult, line_search
 from ._lqr import backward_pass
 from ._options import Options
@@ -20,6 +21,7 @@ class _Carry(NamedTuple):
     U: jax.Array
     cost: jax.Array
     derivs: Derivatives
+    stale: jax.Array  # derivs not yet computed at (X, U)
     K: jax.Array
     k: jax.Array
     mu: jax.Array
@@ -51,12 +53,15 @@ def _decrease_mu(mu, delta, options: Options):
     return jnp.where(mu * delta > options.mu_min, mu * delta, 0.0), delta
 
 
-def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_ok=None) -> Solution:
+def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_ok=None,
+            fixed_iterations: bool = False) -> Solution:
     """Run iLQR from the trajectory (X, U), which need not be dynamically consistent.
 
     The starting cost is the cost of (X, U) as given (the paper's MPC uses stitched
     trajectories); every accepted iterate is a real rollout from X[0]. Traceable; call it
-    inside `jax.jit`.
+    inside `jax.jit`. `fixed_iterations=True` runs a `lax.scan` of `max_iterations` steps
+    (finished steps pass through) instead of the `lax.while_loop`, so that reverse-mode
+    autodiff can go through the iterations (`UnrolledAdjoint`).
     """
     N, m = U.shape
     n = X.shape[-1]
@@ -70,7 +75,10 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         X=X,
         U=U,
         cost=cost,
-        derivs=derivatives(problem, X, U, params),
+        derivs=jax.tree.map(
+            lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(lambda X, U, p: derivatives(problem, X, U, p), X, U, params)
+        ),
+        stale=jnp.array(True),
         K=jnp.zeros((N, m, n), dtype),
         k=jnp.zeros((N, m), dtype),
         mu=mu0,
@@ -82,7 +90,12 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     )
 
     def body(c: _Carry) -> _Carry:
-        bp = backward_pass(c.derivs, c.mu)
+        # Derivatives are computed lazily, at the start of the iteration that needs them:
+        # never twice for one trajectory, and never for the trajectory a solve returns.
+        derivs = jax.lax.cond(
+            c.stale, lambda: derivatives(problem, c.X, c.U, params), lambda: c.derivs
+        )
+        bp = backward_pass(derivs, c.mu)
         expected_full = -(bp.dV1 + bp.dV2)
 
         def rejected():
@@ -111,9 +124,6 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         status = jnp.where(too_regularized, Status.REGULARIZATION_LIMIT, status).astype(jnp.int32)
         iteration = c.iteration + 1
         done = converged | too_regularized | (iteration >= options.max_iterations)
-        derivs = jax.lax.cond(
-            accepted, lambda: derivatives(problem, ls.X, ls.U, params), lambda: c.derivs
-        )
         i = c.iteration
         h = c.history
         history = History(
@@ -131,6 +141,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
             U=ls.U,
             cost=ls.cost,
             derivs=derivs,
+            stale=accepted,
             K=jnp.where(bp.ok, bp.K, c.K),
             k=jnp.where(bp.ok, bp.k, c.k),
             mu=mu,
@@ -141,7 +152,11 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
             history=history,
         )
 
-    c = jax.lax.while_loop(lambda c: ~c.done, body, init)
+    if fixed_iterations:
+        c, _ = jax.lax.scan(lambda c, _: (jax.lax.cond(c.done, lambda c: c, body, c), None), init,
+                            length=options.max_iterations)
+    else:
+        c = jax.lax.while_loop(lambda c: ~c.done, body, init)
     return Solution(
         X=c.X,
         U=c.U,
@@ -156,12 +171,22 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     )
 
 
-@functools.partial(jax.jit, static_argnames=("problem", "options"))
-def _solve(problem: Problem, x0, U0, params, options: Options) -> Solution:
+def iterate_implicit(problem: Problem, X, U, params, options: Options, *, mu=None) -> Solution:
+    """`iterate`, differentiable by `ImplicitAdjoint`'s rule in X[0] and params (the warm
+    start X[1:], U gets zero derivatives). For gradients through MPC."""
+
+    def primal(x0, warm, params):
+        return iterate(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu)
+
+    return implicit_solution(primal, problem, X[0], (X, U), params)
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "options", "fixed_iterations"))
+def _solve(problem: Problem, x0, U0, params, options: Options, fixed_iterations: bool = False) -> Solution:
     inputs_ok = jnp.all(jnp.isfinite(x0)) & _all_finite(params) & jnp.all(jnp.isfinite(U0))
     x0_safe = jnp.where(jnp.isfinite(x0), x0, 0.0)
     X0, _ = rollout(problem, x0_safe, U0, params)
-    sol = iterate(problem, X0, U0, params, options, start_ok=inputs_ok)
+    sol = iterate(problem, X0, U0, params, options, start_ok=inputs_ok, fixed_iterations=fixed_iterations)
     # A non-finite start returns finite, unchanged inputs and status NONFINITE, so that a
     # vmapped batch survives one bad member.
     bad = sol.status == Status.NONFINITE
@@ -173,7 +198,8 @@ def _solve(problem: Problem, x0, U0, params, options: Options) -> Solution:
     )
 
 
-def solve(problem: Problem, x0, U0, params=None, options: Options = Options()) -> Solution:
+def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
+          adjoint: AbstractAdjoint = ImplicitAdjoint()) -> Solution:
     """Solve the optimal control problem from x0 with iLQR, starting from the inputs U0.
 
     **Arguments**
@@ -182,6 +208,9 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options()) -
     - `U0`: (N, m) initial input sequence; the initial states are its rollout from x0.
     - `params`: any pytree passed to the problem's functions, or ``None``.
     - `options`: a `jilqr.Options`.
+    - `adjoint`: how derivatives are taken: `jilqr.ImplicitAdjoint()` (default: implicit
+      differentiation of the optimality conditions; the derivative in U0 is zero) or
+      `jilqr.UnrolledAdjoint()` (autodiff through `max_iterations` iterations).
 
     **Returns** a `jilqr.Solution`. Works with and without `jax.jit` and under `jax.vmap`
     (over x0, U0 and params). Shape errors raise `ValueError` at trace time; a non-finite
@@ -191,5 +220,7 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options()) -
         raise TypeError(f"problem must be a jilqr.Problem, got {type(problem).__name__}")
     if not isinstance(options, Options):
         raise TypeError(f"options must be a jilqr.Options, got {type(options).__name__}")
+    if not isinstance(adjoint, AbstractAdjoint):
+        raise TypeError(f"adjoint must be a jilqr.ImplicitAdjoint or UnrolledAdjoint, got {type(adjoint).__name__}")
     x0, U0 = validate(problem, x0, U0, params)
-    return _solve(problem, x0, U0, params, options)
+    return adjoint.solve(_solve, problem, x0, U0, params, options)
