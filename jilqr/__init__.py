@@ -1,6 +1,12 @@
 """jilqr: differentiable iLQR trajectory optimization and MPC in JAX."""
 
 from . import costs as costs
+from ._adjoint import AbstractAdjoint as AbstractAdjoint
+from ._adjoint import ImplicitAdjoint as ImplicitAdjoint
+from ._adjoint import Optimality as Optimality
+from ._adjoint import UnrolledAdjoint as UnrolledAdjoint
+from ._adjoint import optimality as optimality
+from ._adjoint import solution_tangent as solution_tangent
 from ._ilqr import solve as solve
 from ._options import Options as Options
 from ._problem import Problem as Problem

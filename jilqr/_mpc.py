@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._ilqr import iterate
+from ._ilqr import iterate_implicit
 from ._linesearch import forward_pass
 from ._lqr import backward_pass
 from ._options import Options
@@ -137,11 +137,15 @@ def _last_accepted_alpha(history, iterations):
 
 def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPCOptions,
          plant: Callable | None = None, plant_params=None):
-    """One MPC step; returns (next MPCState, StepInfo, Solution). Traceable."""
+    """One MPC step; returns (next MPCState, StepInfo, Solution). Traceable.
+
+    Differentiable: each solve by implicit differentiation in the measured state and
+    `params` (the warm start gets zero derivatives), the rest by plain autodiff.
+    """
     plant = problem.dynamics if plant is None else plant
     plant_params = params if plant_params is None else plant_params
     # (a) optimize from the warm start, mu reset
-    sol = iterate(problem, state.X, state.U, params, options.solver, mu=options.solver.mu_init)
+    sol = iterate_implicit(problem, state.X, state.U, params, options.solver, mu=options.solver.mu_init)
     # (b) apply the first input, with noise, to the plant
     u = sol.U[0] + noise_std * jax.random.normal(key, sol.U[0].shape, sol.U.dtype)
     x_next = plant(state.x, u, plant_params)
@@ -354,3 +358,38 @@ def run_chunked(problem: Problem, x0, U_init, params=None, *, key=None, noise_st
         if bool(carry.done) or steps >= S:
             break
     return loop_result(carry)
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "steps", "options", "plant"))
+def _rollout_fixed(problem, x0, U_init, params, steps, key, noise_std, options, plant, plant_params):
+    state = init_state(problem, x0, U_init, params)
+
+    def body(state, i):
+        state, info, _ = step(problem, state, params, jax.random.fold_in(key, i), noise_std, options,
+                              plant, plant_params)
+        return state, info
+
+    state, info = jax.lax.scan(body, state, jnp.arange(steps, dtype=jnp.int32))
+    x = jnp.concatenate([x0[None], info.x], axis=0)
+    log = MPCLog(x=x, u=info.u, iterations=info.iterations, mu=info.mu, alpha=info.alpha, cost=info.cost,
+                 status=info.status)
+    errors = jax.vmap(functools.partial(_error, options))(x)
+    reached = jnp.any(errors < options.goal_tol) if options.error_fn is not None else jnp.array(False)
+    return MPCResult(log=log, steps=jnp.asarray(steps, jnp.int32), reached=reached, final_error=errors[-1],
+                     first_iterations=info.iterations[0], state=state)
+
+
+def rollout_fixed(problem: Problem, x0, U_init, params=None, *, steps: int, key=None, noise_std=0.0,
+                  options: MPCOptions = MPCOptions(), plant: Callable | None = None,
+                  plant_params=None) -> MPCResult:
+    """Exactly `steps` closed-loop MPC steps as a `lax.scan`, for gradients.
+
+    Same arguments as `run`, except that the loop neither stops at the goal nor reads
+    ``options.max_steps``; `reached` says whether some state came within ``goal_tol``.
+    `jax.grad` and `jax.jvp` go through it (`run`'s `lax.while_loop` admits forward mode
+    only): unrolled across MPC steps, implicit within each solve, with respect to x0,
+    `params` (the model: costs and dynamics) and `plant_params`. Each solve is treated as
+    exact: use a tight ``options.solver.tol`` where the gradient matters.
+    """
+    x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
+    return _rollout_fixed(problem, x0, U_init, params, int(steps), key, noise_std, options, plant, plant_params)

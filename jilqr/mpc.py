@@ -11,6 +11,7 @@ from ._mpc import initial_guess as initial_guess
 from ._mpc import loop_advance as loop_advance
 from ._mpc import loop_init as loop_init
 from ._mpc import loop_result as loop_result
+from ._mpc import rollout_fixed as rollout_fixed
 from ._mpc import run as run
 from ._mpc import run_chunked as run_chunked
 from ._mpc import step as step
