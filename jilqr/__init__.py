@@ -21,3 +21,4 @@ __version__ = "0.1.0"
 
 from . import mpc as mpc  # noqa: E402
 from ._mpc import MPCOptions as MPCOptions  # noqa: E402
+from ._sweep import sweep as sweep  # noqa: E402

@@ -1,5 +1,388 @@
-"""Placeholder registration for `jilqr sweep` (see issue 5); replaced by the sweep module."""
+"""`jilqr sweep`: a resumable noise-robustness sweep of the acrobot swing-up.
+
+The output directory holds
+
+- ``manifest.json``: the arguments that define the results; a rerun with other
+  arguments on the same directory raises `SweepDirError` instead of mixing results;
+- ``batch_00000.npz``, ...: one file per finished batch (the batch's `SeedStats`, its
+  task indices and its wall time), each written to a temporary file and renamed, so a
+  killed run leaves only whole batches; a rerun loads them and computes the rest;
+- once every batch is there: ``summary.md``, ``summary.json``, ``results.npz`` (every
+  seed's statistics on the (noise, init, seed) grid), ``success_rate.png``,
+  ``steps_histogram.png``, and the paper's Figures 5 and 6 for one seed
+  (``fig5_noisy_run.png``, ``fig6_difference.png``).
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+MANIFEST = "manifest.json"
+FORMAT = 1
+
+
+class SweepDirError(ValueError):
+    """The output directory holds a different sweep (or something that is not a sweep)."""
+
+
+# ----------------------------------------------------------------------------- storage
+
+
+def _atomic_write(path: str, write):
+    """Write through ``write(fileobj)`` to a temporary file beside `path`, then rename."""
+    d = os.path.dirname(path) or "."
+    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=d)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def _write_json(path, obj):
+    _atomic_write(path, lambda f: f.write((json.dumps(obj, indent=1) + "\n").encode()))
+
+
+def batch_path(out: str, b: int) -> str:
+    return os.path.join(out, f"batch_{b:05d}.npz")
+
+
+def _normalize(obj):
+    return json.loads(json.dumps(obj))
+
+
+def _flatten(d: dict, prefix="") -> dict:
+    flat = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            flat.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            flat[prefix + k] = v
+    return flat
+
+
+def open_dir(out: str, args: dict) -> dict:
+    """Create `out` with a manifest of `args`, or check that its manifest matches them.
+    Returns the manifest. Raises `SweepDirError` on any difference."""
+    args = _normalize(args)
+    path = os.path.join(out, MANIFEST)
+    if os.path.exists(path):
+        with open(path) as f:
+            stored = json.load(f)
+        old, new = _flatten(stored.get("args", {})), _flatten(args)
+        diff = [f"  {k}: stored {old.get(k)!r}, given {new.get(k)!r}"
+                for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+        if stored.get("format") != FORMAT or diff:
+            raise SweepDirError(
+                f"{out} holds a sweep with different arguments:\n" + "\n".join(diff or ["  format"]) +
+                "\nrerun with the stored arguments to resume it, or choose another --out")
+        return stored
+    os.makedirs(out, exist_ok=True)
+    if glob.glob(os.path.join(out, "batch_*.npz")):
+        raise SweepDirError(f"{out} holds batch files but no {MANIFEST}; choose another --out")
+    manifest = {"format": FORMAT, "args": args, "created": time.strftime("%Y-%m-%d %H:%M:%S")}
+    _write_json(path, manifest)
+    return manifest
+
+
+def save_batch(out: str, b: int, plan, stats, wall_s: float):
+    k, i, s = plan.tasks(b)
+    arrays = {f: np.asarray(getattr(stats, f)) for f in stats._fields}
+    arrays.update(noise_index=k, init_index=i, seed=np.asarray(plan.seeds)[s], wall_s=np.asarray(wall_s))
+    _atomic_write(batch_path(out, b), lambda f: np.savez(f, **arrays))
+
+
+def load_batch(out: str, b: int, plan):
+    """The stored `SeedStats` of batch b, or None when it is not on disk yet."""
+    from ._sweep import SeedStats
+
+    path = batch_path(out, b)
+    if not os.path.exists(path):
+        return None
+    with np.load(path) as z:
+        k, i, s = plan.tasks(b)
+        if not (np.array_equal(z["noise_index"], k) and np.array_equal(z["init_index"], i)
+                and np.array_equal(z["seed"], np.asarray(plan.seeds)[s])):
+            raise SweepDirError(f"{path} holds other tasks than batch {b} of this sweep")
+        return SeedStats(**{f: z[f] for f in SeedStats._fields})
+
+
+def batch_wall_times(out: str) -> list[float]:
+    times = []
+    for path in sorted(glob.glob(os.path.join(out, "batch_*.npz"))):
+        with np.load(path) as z:
+            times.append(float(z["wall_s"]))
+    return times
+
+
+# ----------------------------------------------------------------------------- the sweep
+
+
+def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds, inits, horizon,
+                 options, batch: int, devices=None, progress: bool = True, after_batch=None):
+    """Run (or resume) a sweep into `out`: `args` (plain JSON values) go into the manifest
+    beside the plan; finished batches are loaded, the others computed and saved one by
+    one. `after_batch(b)` is called after each saved batch. Returns the `SweepResult`."""
+    import jax
+
+    from ._progress import ProgressBar
+    from ._sweep import SweepPlan, init_labels, sweep
+
+    for path in glob.glob(os.path.join(out, "*.tmp")):  # left by a run killed mid-write
+        os.remove(path)
+    labels = init_labels(inits)
+    plan = SweepPlan(tuple(float(s) for s in noise_stds), labels, tuple(int(s) for s in seeds), int(batch))
+    manifest_args = dict(args, plan={"noise_stds": list(plan.noise_stds), "inits": list(labels),
+                                     "seeds": list(plan.seeds), "batch": plan.batch, "horizon": horizon})
+    is_main = jax.process_index() == 0
+    if is_main:
+        open_dir(out, manifest_args)
+    bar = ProgressBar(f"sweep {plan.n_tasks} runs", enabled=progress and is_main)
+    tally = {"done": 0, "reached": 0, "runs": 0, "computed": 0, "wall": 0.0, "t": time.perf_counter()}
+
+    def count(stats):
+        tally["done"] += 1
+        tally["reached"] += int(np.sum(stats.reached))
+        tally["runs"] += len(stats.reached)
+        left = plan.n_batches - tally["done"]
+        eta = f", ETA {tally['wall'] / tally['computed'] * left / 60:.1f} min" if tally["computed"] else ""
+        bar.update(tally["done"], plan.n_batches,
+                   f"batches, {tally['reached']}/{tally['runs']} reached{eta}")
+
+    def load(b):
+        stats = load_batch(out, b, plan)
+        if stats is not None:
+            count(stats)
+        return stats
+
+    def on_batch(b, plan, stats):
+        wall = time.perf_counter() - tally["t"]
+        if is_main:
+            save_batch(out, b, plan, stats, wall)
+        tally["computed"] += 1
+        tally["wall"] += wall
+        count(stats)
+        if after_batch is not None:
+            after_batch(b)
+        tally["t"] = time.perf_counter()
+
+    bar.update(0, plan.n_batches, "batches")
+    try:
+        result = sweep(problem, x0, params, seeds=plan.seeds, noise_stds=plan.noise_stds, inits=inits,
+                       horizon=horizon, options=options, batch=plan.batch, devices=devices,
+                       load_batch=load, on_batch=on_batch)
+    finally:
+        bar.close()
+    return result
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def _fmt(v, spec):
+    return "–" if v is None else format(v, spec)
+
+
+def summary_markdown(rows, title="Sweep summary") -> str:
+    lines = [
+        f"# {title}", "",
+        "| noise std | init | seeds | reached | success rate [95 % Wilson CI] | steps to goal: median (min–max) "
+        "| warm iterations/step: mean | p95 (median over seeds) | max | first solve iterations | max mu "
+        "| peak abs(u): median / max | final error (median) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        steps = (f"{r['steps_median']:.0f} ({r['steps_min']}–{r['steps_max']})"
+                 if r["steps_median"] is not None else "–")
+        lines.append(
+            f"| {r['noise_std']:g} | {r['init']} | {r['seeds']} | {r['reached']} "
+            f"| {r['success_rate']:.3f} [{r['ci95_low']:.3f}, {r['ci95_high']:.3f}] | {steps} "
+            f"| {_fmt(r['mean_iterations'], '.2f')} | {_fmt(r['p95_iterations_median'], '.2f')} "
+            f"| {r['max_iterations']} | {_fmt(r['first_iterations_median'], '.0f')} | {_fmt(r['max_mu'], '.3g')} "
+            f"| {_fmt(r['max_abs_u_median'], '.3f')} / {_fmt(r['max_abs_u'], '.3f')} "
+            f"| {_fmt(r['final_error_median'], '.4f')} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out: str, result, args: dict, extra: dict | None = None):
+    """summary.md, summary.json, results.npz, success_rate.png, steps_histogram.png."""
+    from . import plot
+    from ._sweep import wilson_interval
+
+    rows = result.summary()
+    walls = batch_wall_times(out)
+    info = {"args": _normalize(args), "rows": rows, "batches": len(walls),
+            "batch_wall_s": walls, **(extra or {})}
+    _write_json(os.path.join(out, "summary.json"), info)
+    md = summary_markdown(rows)
+    md += (f"\nSeeds {int(result.seeds[0])}–{int(result.seeds[-1])}; steps to goal over the seeds that "
+           f"reached it; iteration statistics over the warm MPC steps (all but the first).\n")
+    _atomic_write(os.path.join(out, "summary.md"), lambda f: f.write(md.encode()))
+    arrays = {f: getattr(result.stats, f) for f in result.stats._fields}
+    _atomic_write(os.path.join(out, "results.npz"), lambda f: np.savez(
+        f, noise_stds=result.noise_stds, inits=np.asarray(result.inits), seeds=result.seeds, **arrays))
+
+    reached = result.stats.reached  # (K, I, S)
+    k = reached.sum(-1).T  # (I, K)
+    n = reached.shape[-1]
+    lo, hi = wilson_interval(k, n)
+    figs = {
+        "success_rate.png": plot.success_rate(result.noise_stds, k / n, lo, hi, labels=list(result.inits),
+                                              title=f"Success rate against input noise ({n} seeds, 95 % Wilson CI)"),
+        "steps_histogram.png": plot.steps_histogram(
+            {f"std {s:g}, {lab}": result.stats.steps[a, b][reached[a, b]]
+             for a, s in enumerate(result.noise_stds) for b, lab in enumerate(result.inits)}),
+    }
+    _save_figures(out, figs)
+    return rows, md
+
+
+def _save_figures(out, figs):
+    import matplotlib.pyplot as plt
+
+    for name, fig in figs.items():
+        fig.savefig(os.path.join(out, name), dpi=110)
+        plt.close(fig)
+
+
+def write_seed_figures(out, problem, x0, params, *, seed, noise_std, init, horizon, options, dt) -> dict:
+    """The paper's Figures 5 and 6 for one seed: the noisy closed loop (states and input)
+    and its difference to the noiseless one."""
+    from . import plot
+    from ._sweep import single_run
+
+    kw = dict(init=init, horizon=horizon, options=options)
+    noisy = single_run(problem, x0, params, seed=seed, noise_std=noise_std, **kw)
+    clean = single_run(problem, x0, params, seed=seed, noise_std=0.0, **kw)
+    X, U, X0, U0 = noisy.X, noisy.U, clean.X, clean.U
+    title = f"seed {seed}, input noise std {noise_std:g}, init {init}"
+    _save_figures(out, {
+        "fig5_noisy_run.png": plot.noisy_run(X, U, dt, X0, U0, title=f"Figure 5: {title}"),
+        "fig6_difference.png": plot.state_difference(X, X0, dt, title=f"Figure 6: noisy minus noiseless, {title}"),
+    })
+    return {"seed": seed, "noise_std": noise_std, "init": init, "steps": int(noisy.steps),
+            "reached": bool(noisy.reached), "noiseless_steps": int(clean.steps)}
+
+
+# ----------------------------------------------------------------------------- command
+
+
+def _floats(text):
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise SystemExit(f"--noise-std: expected comma-separated numbers, got {text!r}")
+
+
+def _inits(text):
+    inits = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in inits if v not in ("zero", "sine", "square")]
+    if bad or not inits:
+        raise SystemExit(f"--init: expected a comma-separated subset of zero,sine,square, got {text!r}")
+    return inits
+
+
+def _result_args(args) -> dict:
+    """The arguments that define the results (and so go into the manifest)."""
+    return {
+        "system": "acrobot", "seeds": args.seeds, "seed_start": args.seed_start,
+        "noise_std": _floats(args.noise_std), "init": _inits(args.init), "batch": args.batch,
+        "horizon": args.horizon, "max_steps": args.max_steps, "float32": args.float32,
+        "warm_start": args.warm_start, "cost": args.cost,
+    }
+
+
+def _cmd_sweep(args):
+    import jax
+
+    jax.config.update("jax_enable_x64", not args.float32)
+    import jax.numpy as jnp
+
+    import jilqr
+    from jilqr.systems import acrobot
+
+    result_args = _result_args(args)
+    if args.seeds < 1 or args.batch < 1:
+        print("jilqr sweep: error: --seeds and --batch must be >= 1", file=sys.stderr)
+        return 2
+    dtype = jnp.float32 if args.float32 else jnp.float64
+    params = acrobot.default_params(dtype)
+    problem = acrobot.problem(args.cost)
+    x0 = acrobot.x0(dtype)
+    options = jilqr.MPCOptions(warm_start=args.warm_start, error_fn=acrobot.position_error,
+                               max_steps=args.max_steps)
+    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    noise_stds = result_args["noise_std"]
+    inits = result_args["init"]
+    n_dev = len(jax.devices())
+    if not args.quiet:
+        print(f"jilqr sweep: {len(noise_stds)} noise stds x {len(inits)} inits x {len(seeds)} seeds, "
+              f"batch {args.batch}, {n_dev} device{'s' * (n_dev > 1)} ({jax.devices()[0].platform}), "
+              f"{jnp.dtype(dtype).name}, into {args.out}/", file=sys.stderr)
+    t = time.perf_counter()
+    try:
+        result = sweep_to_dir(args.out, result_args, problem, x0, params, seeds=seeds, noise_stds=noise_stds,
+                              inits=inits, horizon=args.horizon, options=options, batch=args.batch,
+                              progress=not args.quiet)
+    except SweepDirError as e:
+        print(f"jilqr sweep: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished batches are in {args.out}/; rerun the same command to resume",
+              file=sys.stderr)
+        return 130
+    wall = time.perf_counter() - t
+    if jax.process_index() != 0:
+        return 0
+    extra = {"wall_s_this_run": wall, "batches_computed_this_run": len(result.computed),
+             "devices": n_dev, "platform": jax.devices()[0].platform}
+    if not args.no_figures:
+        fig_noise = args.figure_noise
+        if fig_noise is None:
+            fig_noise = 0.2 if 0.2 in noise_stds else max(noise_stds)
+        extra["figure_run"] = write_seed_figures(
+            args.out, problem, x0, params, seed=seeds[0] if args.figure_seed is None else args.figure_seed,
+            noise_std=fig_noise, init=inits[0], horizon=args.horizon, options=options, dt=float(params.model.dt))
+    _, md = write_report(args.out, result, result_args, extra)
+    print(md)
+    print(f"computed {len(result.computed)} of {-(-result.stats.steps.size // args.batch)} batches in {wall:.1f} s; "
+          f"summary, plots and figures in {args.out}/")
+    return 0
 
 
 def register(sub):
-    return None
+    sp = sub.add_parser("sweep", help="noise-robustness sweep over seeds (resumable)",
+                        description="Closed-loop swing-up for many seeds, noise stds and initial guesses, "
+                                    "vmapped in batches (sharded over all JAX devices). Rerun the same "
+                                    "command on the same --out to resume.")
+    sp.add_argument("--seeds", type=int, default=100, help="number of seeds")
+    sp.add_argument("--seed-start", type=int, default=0, help="first seed (seeds are consecutive)")
+    sp.add_argument("--noise-std", default="0.2", help="comma-separated input-noise stds, e.g. 0,0.1,0.2")
+    sp.add_argument("--init", default="zero", help="comma-separated initial guesses from zero,sine,square")
+    sp.add_argument("--batch", type=int, default=64, help="closed loops per vmapped call")
+    sp.add_argument("--horizon", type=int, default=1000, help="MPC horizon N (paper: 1000)")
+    sp.add_argument("--max-steps", type=int, default=None, help="cap on MPC steps (default: horizon + 500)")
+    sp.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    sp.add_argument("--warm-start", choices=("feedback", "shift"), default="feedback")
+    sp.add_argument("--cost", choices=("smooth-abs", "quadratic"), default="smooth-abs")
+    sp.add_argument("--out", required=True, help="output directory (resumable)")
+    sp.add_argument("--figure-seed", type=int, default=None, help="seed of Figures 5 and 6 (default: the first)")
+    sp.add_argument("--figure-noise", type=float, default=None,
+                    help="noise std of Figures 5 and 6 (default: 0.2 if swept, else the largest)")
+    sp.add_argument("--no-figures", action="store_true", help="skip Figures 5 and 6 (two more closed loops)")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=_cmd_sweep)
+    return sp

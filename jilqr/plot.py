@@ -137,3 +137,69 @@ def animate(X, path, dt, every: int = 10, l1=1.0, l2=0.5, fps=20):
     anim.save(path, writer=PillowWriter(fps=fps))
     plt.close(fig)
     return path
+
+
+def noisy_run(X, U, dt, X_ref=None, U_ref=None, title="Closed loop with input noise"):
+    """Figure 5: positions, velocities and the applied input of a noisy closed loop, with
+    the noiseless run (X_ref, U_ref) dashed when given."""
+    plt = _plt()
+    X, U = np.asarray(X), np.asarray(U).reshape(len(U), -1)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    n = X.shape[1]
+    labels = ("q1", "q2", "dq1", "dq2") if n == 4 else tuple(f"x{j}" for j in range(n))
+    for panel, cols in ((0, range(n // 2)), (1, range(n // 2, n))):
+        for j in cols:
+            (line,) = axes[panel].plot(np.arange(len(X)) * dt, X[:, j], lw=0.9, label=labels[j])
+            if X_ref is not None:
+                X_ref = np.asarray(X_ref)
+                axes[panel].plot(np.arange(len(X_ref)) * dt, X_ref[:, j], "--", lw=0.8, color=line.get_color(),
+                                 alpha=0.7)
+    axes[2].plot(np.arange(len(U)) * dt, U[:, 0], lw=0.6, label="tau2 (noisy)")
+    if U_ref is not None:
+        U_ref = np.asarray(U_ref).reshape(len(U_ref), -1)
+        axes[2].plot(np.arange(len(U_ref)) * dt, U_ref[:, 0], "k--", lw=0.8, label="noiseless")
+    axes[0].axhline(np.pi, color="gray", ls=":", lw=0.8)
+    axes[0].set(ylabel="position [rad]", title=title + ("  (dashed: noiseless)" if X_ref is not None else ""))
+    axes[1].set(ylabel="velocity [rad/s]")
+    axes[2].set(ylabel="torque [N m]", xlabel="time [s]")
+    for a in axes:
+        a.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def success_rate(noise_stds, rates, low, high, labels=None, title="Success rate against input noise"):
+    """Success rate against noise std with confidence intervals as error bars.
+    `rates`, `low`, `high`: (K,) or (I, K), one row per label (initial guess)."""
+    plt = _plt()
+    noise_stds = np.asarray(noise_stds, float)
+    rates, low, high = (np.atleast_2d(np.asarray(a, float)) for a in (rates, low, high))
+    labels = labels or [None] * len(rates)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for r, lo, hi, lab in zip(rates, low, high, labels):
+        yerr = np.maximum(0, [r - lo, hi - r])  # round-off can put a bound a hair past r
+        ax.errorbar(noise_stds, r, yerr=yerr, marker="o", capsize=4, label=lab)
+    ax.set(xlabel="input noise std [N m]", ylabel="success rate", ylim=(-0.03, 1.03), title=title)
+    ax.grid(alpha=0.3)
+    if any(lab is not None for lab in labels):
+        ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def steps_histogram(steps, title="MPC steps to goal", bins=30):
+    """Histogram of steps to goal; `steps` is one array or a dict label -> array."""
+    plt = _plt()
+    groups = steps if isinstance(steps, dict) else {None: steps}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    data = [np.asarray(v) for v in groups.values()]
+    nonempty = [d for d in data if d.size]
+    edges = np.histogram_bin_edges(np.concatenate(nonempty), bins=bins) if nonempty else bins
+    for label, d in zip(groups, data):
+        if d.size:
+            ax.hist(d, bins=edges, alpha=0.6, label=f"{label} (n={d.size})" if label is not None else None)
+    ax.set(xlabel="MPC steps to goal", ylabel="seeds", title=title)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,357 @@
+"""Noise-robustness sweeps: the closed loop for many seeds, vmapped in batches.
+
+A sweep runs `jilqr.mpc.run` for every (noise std, initial guess, seed) of a grid. The
+grid is flattened noise-major into tasks, the tasks are cut into batches of `batch`, and
+each batch is one jitted, vmapped call whose output is a small `SeedStats` per seed: the
+padded per-step logs are reduced inside the jitted function and never reach the host.
+Noise stds, initial guesses and seeds are traced, so a whole sweep compiles once.
+
+Seed ``s`` draws its input noise from ``jax.random.PRNGKey(s)`` (exactly as
+``jilqr swingup --seed s``), and the same seed sees the same noise sequence, scaled, at
+every noise std: the noise levels are compared on common random numbers.
+
+With several JAX devices, each batch is split across a 1-D mesh with `jax.shard_map`:
+every device runs the vmapped loop over its own slice and stops when its slice is done,
+without talking to the others. Batches are padded (with copies of their last task) to a
+multiple of the device count, and the batch boundaries depend on `batch` alone, so the
+results do not depend on the number of devices. See docs/design.md ("Sweeps") for
+several hosts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Callable, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from . import _mpc
+from ._mpc import MPCOptions, MPCResult
+
+AXIS = "tasks"
+
+
+class SeedStats(NamedTuple):
+    """Per-seed statistics of one closed loop (scalars; a leading task axis when batched).
+
+    - `reached`: bool, the goal was reached.
+    - `steps`: int32 MPC steps run (the steps to goal when `reached`).
+    - `first_iterations`: int32 iLQR iterations of the first, cold solve.
+    - `mean_iterations`, `p95_iterations`: mean and 95th percentile (linear
+      interpolation, as `numpy.percentile`) of the iterations of the warm steps
+      (every step but the first); NaN with no warm step.
+    - `max_iterations`: int32 maximum over the warm steps (0 with none).
+    - `max_mu`: largest final mu of any step.
+    - `final_error`: the goal error of the final state.
+    - `max_abs_u`: peak |u| of the applied (noisy) inputs.
+    """
+
+    reached: jax.Array
+    steps: jax.Array
+    first_iterations: jax.Array
+    mean_iterations: jax.Array
+    p95_iterations: jax.Array
+    max_iterations: jax.Array
+    max_mu: jax.Array
+    final_error: jax.Array
+    max_abs_u: jax.Array
+
+
+def seed_stats(result: MPCResult) -> SeedStats:
+    """Reduce one unbatched closed loop to its `SeedStats`. Traceable (vmap it for a batch)."""
+    log = result.log
+    S = log.iterations.shape[0]
+    dtype = log.mu.dtype
+    idx = jnp.arange(S)
+    ran = idx < result.steps
+    warm = ran & (idx >= 1)
+    n_warm = jnp.sum(warm)
+    iters = log.iterations
+    mean = jnp.sum(jnp.where(warm, iters, 0)).astype(dtype) / jnp.maximum(n_warm, 1)
+    # numpy's default percentile: sort, then interpolate at position q (n - 1).
+    ordered = jnp.sort(jnp.where(warm, iters, jnp.iinfo(iters.dtype).max)).astype(dtype)
+    pos = 0.95 * (n_warm - 1).astype(dtype)
+    lo = jnp.floor(pos).astype(jnp.int32)
+    hi = jnp.minimum(lo + 1, jnp.maximum(n_warm - 1, 0))
+    frac = pos - lo
+    p95 = ordered[lo] + frac * (ordered[hi] - ordered[lo])
+    none = n_warm == 0
+    return SeedStats(
+        reached=result.reached,
+        steps=result.steps,
+        first_iterations=result.first_iterations,
+        mean_iterations=jnp.where(none, jnp.nan, mean),
+        p95_iterations=jnp.where(none, jnp.nan, p95),
+        max_iterations=jnp.max(jnp.where(warm, iters, 0)),
+        max_mu=jnp.max(jnp.where(ran, log.mu, -jnp.inf)),
+        final_error=result.final_error,
+        max_abs_u=jnp.max(jnp.where(ran[:, None], jnp.abs(log.u), 0)),
+    )
+
+
+def _batch_stats(problem, x0, U_table, params, plant_params, seeds, noise_stds, init_index,
+                 options, plant):
+    def one(seed, noise_std, i):
+        result = _mpc.run(problem, x0, U_table[i], params, key=jax.random.PRNGKey(seed),
+                          noise_std=noise_std, options=options, plant=plant, plant_params=plant_params)
+        return seed_stats(result)
+
+    return jax.vmap(one)(seeds, noise_stds, init_index)
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "options", "plant", "mesh"))
+def _run_batch(problem, x0, U_table, params, plant_params, seeds, noise_stds, init_index, options,
+               plant, mesh):
+    f = functools.partial(_batch_stats, problem, options=options, plant=plant)
+    if mesh is None:
+        return f(x0, U_table, params, plant_params, seeds, noise_stds, init_index)
+    # Each device loops over its own slice: no collective inside the while loops.
+    sharded = jax.shard_map(
+        f, mesh=mesh, in_specs=(P(), P(), P(), P(), P(AXIS), P(AXIS), P(AXIS)), out_specs=P(AXIS),
+        check_vma=False,
+    )
+    return sharded(x0, U_table, params, plant_params, seeds, noise_stds, init_index)
+
+
+def _to_global(tree, sharding):
+    """Host arrays -> global jax.Arrays with `sharding`; every process passes the same values
+    (works on one host and on several after `jax.distributed.initialize`)."""
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(put, tree)
+
+
+def _to_host(tree):
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+    return jax.tree.map(np.asarray, tree)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepPlan:
+    """The grid of a sweep, flattened noise-major (noise std, then initial guess, then seed)
+    into tasks and cut into batches of `batch` consecutive tasks."""
+
+    noise_stds: tuple
+    init_labels: tuple
+    seeds: tuple
+    batch: int
+
+    def __post_init__(self):
+        if self.batch < 1:
+            raise ValueError(f"batch must be >= 1, got {self.batch}")
+        if not (self.noise_stds and self.init_labels and self.seeds):
+            raise ValueError("a sweep needs at least one noise std, one initial guess and one seed")
+        if any(s < 0 for s in self.noise_stds):
+            raise ValueError(f"noise stds must be >= 0, got {self.noise_stds}")
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError("seeds must be distinct")
+
+    @property
+    def shape(self):
+        """(noise stds, initial guesses, seeds)."""
+        return len(self.noise_stds), len(self.init_labels), len(self.seeds)
+
+    @property
+    def n_tasks(self) -> int:
+        return math.prod(self.shape)
+
+    @property
+    def n_batches(self) -> int:
+        return -(-self.n_tasks // self.batch)
+
+    def tasks(self, b: int):
+        """Batch `b`'s tasks: (noise_index, init_index, seed_index), int arrays."""
+        if not 0 <= b < self.n_batches:
+            raise IndexError(f"batch {b} out of range [0, {self.n_batches})")
+        flat = np.arange(b * self.batch, min((b + 1) * self.batch, self.n_tasks))
+        return np.unravel_index(flat, self.shape)
+
+
+class SweepResult(NamedTuple):
+    """A finished sweep.
+
+    - `noise_stds`: (K,) noise stds.
+    - `inits`: labels of the I initial guesses.
+    - `seeds`: (S,) seeds.
+    - `stats`: `SeedStats` of numpy arrays of shape (K, I, S).
+    - `computed`: the batches computed by this call (the others were loaded).
+    """
+
+    noise_stds: np.ndarray
+    inits: tuple
+    seeds: np.ndarray
+    stats: SeedStats
+    computed: tuple
+
+    def summary(self) -> list[dict]:
+        """One row per (noise std, initial guess); see `summarize`."""
+        rows = []
+        for k, s in enumerate(self.noise_stds):
+            for i, label in enumerate(self.inits):
+                row = {"noise_std": float(s), "init": label}
+                row.update(summarize(jax.tree.map(lambda a: a[k, i], self.stats)))
+                rows.append(row)
+        return rows
+
+
+def wilson_interval(successes, n, z: float = 1.959964):
+    """Wilson score interval (default 95 %) for a binomial proportion: (low, high)."""
+    successes = np.asarray(successes, float)
+    n = np.asarray(n, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = successes / n
+        denom = 1 + z**2 / n
+        center = (p + z**2 / (2 * n)) / denom
+        half = z / denom * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2))
+    return np.clip(center - half, 0, 1), np.clip(center + half, 0, 1)
+
+
+def summarize(stats: SeedStats) -> dict:
+    """Aggregate the `SeedStats` of one cell (1-D arrays over seeds) into plain numbers:
+    success rate with its 95 % Wilson interval, steps to goal over the seeds that reached
+    it, and iteration, mu, error and input statistics over all seeds."""
+    s = jax.tree.map(np.asarray, stats)
+    n = int(s.reached.size)
+    k = int(s.reached.sum())
+    lo, hi = wilson_interval(k, n)
+    goal_steps = s.steps[s.reached]
+
+    def stat(f, a):
+        a = a[np.isfinite(a)]
+        return float(f(a)) if a.size else None
+
+    return {
+        "seeds": n,
+        "reached": k,
+        "success_rate": k / n,
+        "ci95_low": float(lo),
+        "ci95_high": float(hi),
+        "steps_mean": stat(np.mean, goal_steps.astype(float)),
+        "steps_median": stat(np.median, goal_steps.astype(float)),
+        "steps_min": int(goal_steps.min()) if k else None,
+        "steps_max": int(goal_steps.max()) if k else None,
+        "first_iterations_median": stat(np.median, s.first_iterations.astype(float)),
+        "mean_iterations": stat(np.mean, s.mean_iterations),
+        "p95_iterations_median": stat(np.median, s.p95_iterations),
+        "max_iterations": int(s.max_iterations.max()),
+        "max_mu": stat(np.max, s.max_mu),
+        "max_mu_median": stat(np.median, s.max_mu),
+        "final_error_median": stat(np.median, s.final_error),
+        "max_abs_u": stat(np.max, s.max_abs_u),
+        "max_abs_u_median": stat(np.median, s.max_abs_u),
+    }
+
+
+def init_labels(inits) -> tuple:
+    """Names of initial guesses: the string itself, ``"array<j>"`` for an array."""
+    return tuple(init if isinstance(init, str) else f"array{j}" for j, init in enumerate(inits))
+
+
+def _init_table(inits, horizon, m, dtype):
+    table = []
+    for init in inits:
+        if isinstance(init, str):
+            if horizon is None:
+                raise ValueError("horizon is required for named initial guesses")
+        else:
+            init = np.asarray(init)
+            horizon = init.shape[0] if horizon is None else horizon
+            m = init.shape[1] if init.ndim == 2 else m
+        table.append(_mpc.initial_guess(init, horizon, m, dtype))
+    return init_labels(inits), jnp.stack(table)
+
+
+def _mesh(devices):
+    devices = jax.devices() if devices is None else list(devices)
+    return None if len(devices) <= 1 else Mesh(np.asarray(devices), (AXIS,))
+
+
+def run_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *,
+              options: MPCOptions, plant=None, plant_params=None, devices=None) -> SeedStats:
+    """One batch: `SeedStats` (numpy, leading axis B) of B closed loops, seed ``seeds[b]``
+    with noise std ``noise_stds[b]`` from the initial inputs ``U_table[init_index[b]]``.
+
+    `U_table`: (I, N, m) initial input sequences. `devices` (default: all) > 1 shards the
+    batch over a 1-D mesh; the batch is padded to a multiple of their number.
+    """
+    mesh = _mesh(devices)
+    B = len(seeds)
+    x0 = jnp.asarray(x0)
+    pad = 0 if mesh is None else -B % mesh.size
+    take = np.concatenate([np.arange(B), np.full(pad, B - 1, int)])
+    seeds = np.asarray(seeds)[take]
+    noise_stds = np.asarray(noise_stds, x0.dtype)[take]
+    init_index = np.asarray(init_index, np.int32)[take]
+    args = (x0, U_table, params, plant_params)
+    batched = (seeds, noise_stds, init_index)
+    if mesh is not None:
+        args = _to_global(args, NamedSharding(mesh, P()))
+        batched = _to_global(batched, NamedSharding(mesh, P(AXIS)))
+    out = _run_batch(problem, *args, *batched, options=options, plant=plant, mesh=mesh)
+    return jax.tree.map(lambda a: a[:B], _to_host(out))
+
+
+def sweep(problem, x0, params=None, *, seeds: Sequence[int], noise_stds: Sequence[float] = (0.0,),
+          inits: Sequence = ("zero",), horizon: int | None = None, m: int = 1,
+          options: MPCOptions = MPCOptions(), batch: int = 64, devices=None,
+          plant: Callable | None = None, plant_params=None,
+          load_batch: Callable[[int], SeedStats | None] | None = None,
+          on_batch: Callable[[int, SweepPlan, SeedStats], None] | None = None) -> SweepResult:
+    """Closed-loop MPC for every (noise std, initial guess, seed), vmapped in batches.
+
+    - `problem`, `x0` (n,), `params`, `options`, `plant`, `plant_params`: as `jilqr.mpc.run`.
+    - `seeds`: S distinct ints; seed s uses ``jax.random.PRNGKey(s)``.
+    - `noise_stds`: K input-noise stds.
+    - `inits`: I initial guesses: ``"zero"``, ``"sine"``, ``"square"`` (these need
+      `horizon` and `m`) or (N, m) arrays.
+    - `batch`: closed loops per jitted call. `devices`: as `run_batch`.
+    - `load_batch(b)`: returns the stored `SeedStats` of batch b, or None to compute it
+      (for resuming). `on_batch(b, plan, stats)`: called after each computed batch.
+
+    Returns a `SweepResult` whose `stats` have shape (K, I, S).
+    """
+    x0 = jnp.asarray(x0)
+    labels, U_table = _init_table(inits, horizon, m, x0.dtype)
+    seeds = tuple(int(s) for s in seeds)
+    plan = SweepPlan(tuple(float(s) for s in noise_stds), labels, seeds, int(batch))
+    seed_array = np.asarray(seeds)
+    noise_array = np.asarray(plan.noise_stds)
+    parts, computed = [], []
+    for b in range(plan.n_batches):
+        k, i, s = plan.tasks(b)
+        stats = load_batch(b) if load_batch is not None else None
+        if stats is None:
+            stats = run_batch(problem, x0, U_table, params, seed_array[s], noise_array[k], i,
+                              options=options, plant=plant, plant_params=plant_params, devices=devices)
+            computed.append(b)
+            if on_batch is not None:
+                on_batch(b, plan, stats)
+        elif len(stats.steps) != len(s):
+            raise ValueError(f"stored batch {b} holds {len(stats.steps)} tasks, the plan {len(s)}")
+        parts.append(stats)
+    flat = jax.tree.map(lambda *a: np.concatenate(a), *parts)
+    grid = jax.tree.map(lambda a: a.reshape(plan.shape), flat)
+    return SweepResult(noise_array, labels, seed_array, grid, tuple(computed))
+
+
+def single_run(problem, x0, params=None, *, seed: int = 0, noise_std: float = 0.0, init="zero",
+               horizon: int | None = None, m: int = 1, options: MPCOptions = MPCOptions(),
+               plant=None, plant_params=None) -> MPCResult:
+    """One seed of a sweep with its full `MPCResult` (logs included), for figures:
+    the same closed loop as the sweep's task (seed, noise_std, init)."""
+    x0 = jnp.asarray(x0)
+    _, U_table = _init_table([init], horizon, m, x0.dtype)
+    return _mpc.run(problem, x0, U_table[0], params, key=jax.random.PRNGKey(seed),
+                    noise_std=noise_std, options=options, plant=plant, plant_params=plant_params)
