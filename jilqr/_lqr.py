@@ -74,33 +74,29 @@ def backward_pass(d: Derivatives, mu, *, general: bool | None = None, unroll: in
     mu = jnp.asarray(mu, dtype)
 
     def step_scalar_input(carry, inputs):
-        # m == 1: the same equations with Q_u, Q_uu scalars and K a row vector; about half
-        # the XLA ops of the general body.
+        # m == 1, on packed inputs F = [f_x f_u] (n, n+1), L = [l_x; l_u], H = l_zz and
+        # G = f_u^T F: Q_z and Q_zz come out of two products, Q_uu is a scalar and K a row.
+        # About a third fewer XLA kernels per step than the general body.
         V_x, V_xx, dV1, dV2, ok = carry
-        f_x, f_u, l_x, l_u, l_xx, l_uu, l_ux = inputs
-        f_u = f_u[:, 0]
-        Vxx_fx = _mTm(V_xx, f_x)
-        Vxx_fu = _mv(V_xx, f_u)
-        Q_x = l_x + _mTv(f_x, V_x)
-        Q_u = l_u[0] + jnp.sum(f_u * V_x)
-        Q_xx = l_xx + _mTm(f_x, Vxx_fx)
-        Q_uu = l_uu[0, 0] + jnp.sum(f_u * Vxx_fu)
-        Q_ux = l_ux[0] + _mTv(f_x, Vxx_fu)
-        fu_fx = _mTv(f_x, f_u)
-        Q_uu_reg = Q_uu + mu * jnp.sum(f_u * f_u)  # eq. 6a
-        Q_ux_reg = Q_ux + mu * fu_fx  # eq. 6b
+        F, L, H, G = inputs
+        VF = jnp.sum(V_xx[:, :, None] * F[None, :, :], axis=1)
+        Q_zz = H + jnp.sum(F[:, :, None] * VF[:, None, :], axis=0)  # eq. 2c-2e
+        Q_z = L + jnp.sum(F * V_x[:, None], axis=0)  # eq. 2a, 2b
+        Q_x, Q_u = Q_z[:n], Q_z[n]
+        Q_xx, Q_ux, Q_uu = Q_zz[:n, :n], Q_zz[n, :n], Q_zz[n, n]
+        Q_u_row_reg = Q_zz[n] + mu * G  # (Q~_ux, Q~_uu), eq. 6a, 6b
+        Q_uu_reg = Q_u_row_reg[n]
         step_ok = Q_uu_reg > 0
         inv = 1.0 / jnp.where(step_ok, Q_uu_reg, 1.0)
         k = -Q_u * inv  # eq. 6c
-        K = -Q_ux_reg * inv  # eq. 6d
+        K = -Q_u_row_reg[:n] * inv  # eq. 6d
         # eq. 7 with unregularized Q_uu, Q_ux
         V_x_new = Q_x + K * (Q_uu * k + Q_u) + Q_ux * k
-        outer = K[:, None] * (Q_uu * K + Q_ux)[None, :] + Q_ux[:, None] * K[None, :]
-        V_xx_new = Q_xx + outer
+        V_xx_new = Q_xx + K[:, None] * (Q_uu * K + Q_ux)[None, :] + Q_ux[:, None] * K[None, :]
         V_xx_new = 0.5 * (V_xx_new + V_xx_new.T)
         dV1 = dV1 + k * Q_u
         dV2 = dV2 + 0.5 * Q_uu * k * k
-        return (V_x_new, V_xx_new, dV1, dV2, ok & step_ok), (K[None, :], k[None])
+        return (V_x_new, V_xx_new, dV1, dV2, ok & step_ok), (K, k)
 
     def step(carry, inputs):
         V_x, V_xx, dV1, dV2, ok = carry
@@ -134,7 +130,18 @@ def backward_pass(d: Derivatives, mu, *, general: bool | None = None, unroll: in
 
     zero = jnp.zeros((), dtype)
     init = (d.lf_x, d.lf_xx, zero, zero, jnp.array(True))
-    xs = (d.f_x, d.f_u, d.l_x, d.l_u, d.l_xx, d.l_uu, d.l_ux)
-    body = step if general else step_scalar_input
-    (_, _, dV1, dV2, ok), (K, k) = jax.lax.scan(body, init, xs, reverse=True, unroll=unroll)
+    if general:
+        xs = (d.f_x, d.f_u, d.l_x, d.l_u, d.l_xx, d.l_uu, d.l_ux)
+        (_, _, dV1, dV2, ok), (K, k) = jax.lax.scan(step, init, xs, reverse=True, unroll=unroll)
+    else:
+        # packing is vectorized over the horizon, outside the scan
+        F = jnp.concatenate([d.f_x, d.f_u], axis=2)
+        L = jnp.concatenate([d.l_x, d.l_u], axis=1)
+        H = jnp.concatenate(
+            [jnp.concatenate([d.l_xx, jnp.swapaxes(d.l_ux, 1, 2)], 2), jnp.concatenate([d.l_ux, d.l_uu], 2)], 1
+        )
+        G = jnp.sum(d.f_u * F, axis=1)  # f_u^T [f_x f_u], (N, n+1)
+        xs = (F, L, H, G)
+        (_, _, dV1, dV2, ok), (K, k) = jax.lax.scan(step_scalar_input, init, xs, reverse=True, unroll=unroll)
+        K, k = K[:, None, :], k[:, None]
     return BackwardPass(K=K, k=k, dV1=dV1, dV2=dV2, ok=ok)

@@ -16,6 +16,8 @@ Warm starts (see docs/reproduction.md for the measurements):
   feedback law u_i = u_bar_{i+1} + K_{i+1} (x_i - x_bar_{i+1}), with gains from a fresh
   backward pass on the shifted plan (``feedback_gains="fresh"``) or the previous solve's
   gains shifted by one step (``"shifted"``). The warm start is then a real rollout.
+  ``feedback_gains="none"`` re-simulates the shifted inputs open loop (K = 0), for
+  comparison: it drifts apart near the upright.
 """
 
 from __future__ import annotations
@@ -42,7 +44,8 @@ class MPCOptions:
     - `solver`: `Options` of each step's iLQR (default: the paper's preset, relaxed
       acceptance on).
     - `warm_start`: ``"feedback"`` (default) or ``"shift"``.
-    - `feedback_gains`: ``"fresh"`` (default) or ``"shifted"``, for the feedback warm start.
+    - `feedback_gains`: ``"fresh"`` (default), ``"shifted"`` or ``"none"`` (open-loop
+      re-simulation), for the feedback warm start.
     - `overwrite_first_input`: the paper's pseudo-code also sets the first input of the
       shifted plan to the input just applied; off by default (see docs/reproduction.md).
     - `max_steps`: cap on MPC steps (the paper: horizon + 500; ``None`` means that).
@@ -61,8 +64,10 @@ class MPCOptions:
     def __post_init__(self):
         if self.warm_start not in ("feedback", "shift"):
             raise ValueError(f"warm_start must be 'feedback' or 'shift', got {self.warm_start!r}")
-        if self.feedback_gains not in ("fresh", "shifted"):
-            raise ValueError(f"feedback_gains must be 'fresh' or 'shifted', got {self.feedback_gains!r}")
+        if self.feedback_gains not in ("fresh", "shifted", "none"):
+            raise ValueError(
+                f"feedback_gains must be 'fresh', 'shifted' or 'none', got {self.feedback_gains!r}"
+            )
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
 
@@ -163,6 +168,8 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
         if options.feedback_gains == "fresh":
             bp = backward_pass(derivatives(problem, X_shift, U_shift, params), 0.0)
             K = jnp.where(bp.ok, bp.K, K_shift)
+        elif options.feedback_gains == "none":
+            K = jnp.zeros_like(K_shift)
         zero_k = jnp.zeros_like(U_shift)
         X_new, U_new, _ = forward_pass(problem, X_shift, U_shift, K, zero_k, 0.0, params, x_start=x_next)
         ok = jnp.all(jnp.isfinite(X_new)) & jnp.all(jnp.isfinite(U_new))
