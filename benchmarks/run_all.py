@@ -47,6 +47,7 @@ def _mpc_options(**kw):
 
 
 def _compiled_run(problem, x0, U0, p, key, noise, options):
+    """AOT-compiled closed loop; call it as ``compiled(x0, U0, p, key, noise, None)``."""
     t = time.perf_counter()
     compiled = _mpc._run.lower(problem, x0, U0, p, key, noise, options, None, None).compile()
     return compiled, time.perf_counter() - t
@@ -83,7 +84,7 @@ def cold_vs_warm(N, quick):
             for noise in (0.0, 0.2):
                 U0 = jilqr.mpc.initial_guess(init, N)
                 t = time.perf_counter()
-                r = compiled(problem, x0, U0, p, jax.random.PRNGKey(0), jnp.asarray(noise))
+                r = compiled(x0, U0, p, jax.random.PRNGKey(0), jnp.asarray(noise), None)
                 r.steps.block_until_ready()
                 wall = time.perf_counter() - t
                 row = {"cost": cost, "init": init, "noise": noise, "compile_s": compile_s, **_run_stats(r, wall)}
@@ -139,7 +140,7 @@ def warm_step(N):
         walls = []
         for _ in range(2):
             t = time.perf_counter()
-            r = compiled(acrobot.problem(), x0, jnp.zeros((N, 1)), p, jax.random.PRNGKey(0), jnp.asarray(0.0))
+            r = compiled(x0, jnp.zeros((N, 1)), p, jax.random.PRNGKey(0), jnp.asarray(0.0), None)
             r.steps.block_until_ready()
             walls.append(time.perf_counter() - t)
         st = _run_stats(r, min(walls))
