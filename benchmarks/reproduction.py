@@ -183,8 +183,10 @@ def write_report(R, path, seeds):
       f"as the paper reports. Warm MPC steps take {mz['warm_mean']:.2f} iterations on average, "
       f"at most {mz['warm_max']}; {100 * mz['warm_le3']:.1f}% take 1 to 3 (paper: \"mostly 1 to 3\"). "
       f"The paper's sine and square guesses took 35 and 32 first-solve iterations; ours take "
-      f"{ms['first_iterations']} and {mq['first_iterations']}. All three guesses converge to the same "
-      "swing-up (the same number of MPC steps), as the paper observes for sine vs square. We reach the "
+      f"{ms['first_iterations']} and {mq['first_iterations']}. The zero and sine guesses converge to the same "
+      f"swing-up (final q1 = {mz['final_q1']:.4f} and {ms['final_q1']:.4f}); the square wave gives its mirror "
+      f"image (final q1 = {mq['final_q1']:.4f}, swinging the other way) with the same cost and the same number "
+      "of MPC steps. The paper observes that sine and square converge to the same trajectory. We reach the "
       "goal in fewer MPC steps than the paper's 1175; the paper does not say exactly when it counts a step, "
       "nor which warm start its numbers used, so we do not read much into the ~10% difference.")
     w("")
@@ -271,6 +273,9 @@ def write_report(R, path, seeds):
       f"iterations, mean warm iterations {ow['warm_mean']:.2f} (off: {mz['mpc_steps']} steps, {mz['warm_mean']:.2f});")
     w(f"- noise 0.2: overwrite on: reached {sum(r['reached'] for r in own)}/{len(own)}, steps {_agg(own, 'mpc_steps')} "
       f"(off, same seeds: {_agg(fb[:len(own)], 'mpc_steps')}).")
+    w("")
+    w("With the feedback warm start the overwritten input only changes the warm-start rollout; the next "
+      "step's iLQR iteration optimizes the difference away, so the step counts do not change.")
     w("")
     w("### 4. The error norm")
     w("")
