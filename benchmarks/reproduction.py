@@ -273,9 +273,10 @@ def write_report(R, path, seeds):
       f"iterations, mean warm iterations {ow['warm_mean']:.2f} (off: {mz['mpc_steps']} steps, {mz['warm_mean']:.2f});")
     w(f"- noise 0.2: overwrite on: reached {sum(r['reached'] for r in own)}/{len(own)}, steps {_agg(own, 'mpc_steps')} "
       f"(off, same seeds: {_agg(fb[:len(own)], 'mpc_steps')}).")
-    w("")
-    w("With the feedback warm start the overwritten input only changes the warm-start rollout; the next "
-      "step's iLQR iteration optimizes the difference away, so the step counts do not change.")
+    if [r["mpc_steps"] for r in own] == [r["mpc_steps"] for r in fb[: len(own)]]:
+        w("")
+        w("With the feedback warm start the overwritten input only changes the warm-start rollout; the next "
+          "step's iLQR iteration optimizes the difference away, so the step counts do not change.")
     w("")
     w("### 4. The error norm")
     w("")
