@@ -18,6 +18,7 @@ from __future__ import annotations
 import glob
 import json
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -120,6 +121,14 @@ def load_batch(out: str, b: int, plan):
         return SeedStats(**{f: z[f] for f in SeedStats._fields})
 
 
+def _placeholder(n):
+    from ._sweep import SeedStats
+
+    ints = ("steps", "first_iterations", "max_iterations")
+    return SeedStats(**{f: np.zeros(n, bool) if f == "reached" else np.full(n, -1, np.int32) if f in ints
+                        else np.full(n, np.nan) for f in SeedStats._fields})
+
+
 def batch_wall_times(out: str) -> list[float]:
     times = []
     for path in sorted(glob.glob(os.path.join(out, "batch_*.npz"))):
@@ -148,8 +157,23 @@ def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds
     manifest_args = dict(args, plan={"noise_stds": list(plan.noise_stds), "inits": list(labels),
                                      "seeds": list(plan.seeds), "batch": plan.batch, "horizon": horizon})
     is_main = jax.process_index() == 0
+    error, done = None, np.zeros(plan.n_batches, bool)
     if is_main:
-        open_dir(out, manifest_args)
+        try:
+            open_dir(out, manifest_args)
+            done = np.array([os.path.exists(batch_path(out, b)) for b in range(plan.n_batches)])
+        except SweepDirError as e:
+            error = e
+    if jax.process_count() > 1:
+        # Only process 0 touches the directory; every process must skip the same batches.
+        from jax.experimental import multihost_utils
+
+        flags = np.asarray(multihost_utils.broadcast_one_to_all(np.append(done, error is not None)))
+        done = flags[:-1].astype(bool)
+        if flags[-1] and error is None:
+            error = SweepDirError(f"process 0 refused {out} (see its error)")
+    if error is not None:
+        raise error
     bar = ProgressBar(f"sweep {plan.n_tasks} runs", enabled=progress and is_main)
     tally = {"done": 0, "reached": 0, "runs": 0, "computed": 0, "wall": 0.0, "t": time.perf_counter()}
 
@@ -163,9 +187,12 @@ def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds
                    f"batches, {tally['reached']}/{tally['runs']} reached{eta}")
 
     def load(b):
-        stats = load_batch(out, b, plan)
-        if stats is not None:
-            count(stats)
+        if not done[b]:
+            return None
+        # Processes other than 0 keep placeholders for stored batches: only process 0's
+        # result (and files) are complete.
+        stats = load_batch(out, b, plan) if is_main else _placeholder(len(plan.tasks(b)[0]))
+        count(stats)
         return stats
 
     def on_batch(b, plan, stats):
@@ -309,6 +336,10 @@ def _cmd_sweep(args):
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
+    if args.distributed:
+        given = {"coordinator_address": args.coordinator, "num_processes": args.num_processes,
+                 "process_id": args.process_id}
+        jax.distributed.initialize(**{k: v for k, v in given.items() if v is not None})
     import jax.numpy as jnp
 
     import jilqr
@@ -332,11 +363,26 @@ def _cmd_sweep(args):
         print(f"jilqr sweep: {len(noise_stds)} noise stds x {len(inits)} inits x {len(seeds)} seeds, "
               f"batch {args.batch}, {n_dev} device{'s' * (n_dev > 1)} ({jax.devices()[0].platform}), "
               f"{jnp.dtype(dtype).name}, into {args.out}/", file=sys.stderr)
+    # A running batch is one XLA call that Python cannot interrupt: the first Ctrl-C stops
+    # the sweep once that batch is saved, a second one at once (losing the running batch).
+    stop = {"requested": False}
+
+    def on_sigint(signum, frame):
+        if stop["requested"]:
+            raise KeyboardInterrupt
+        stop["requested"] = True
+        print("\nstopping after the running batch is saved (Ctrl-C again to stop now)", file=sys.stderr)
+
+    def after_batch(b):
+        if stop["requested"]:
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
     t = time.perf_counter()
     try:
         result = sweep_to_dir(args.out, result_args, problem, x0, params, seeds=seeds, noise_stds=noise_stds,
                               inits=inits, horizon=args.horizon, options=options, batch=args.batch,
-                              progress=not args.quiet)
+                              progress=not args.quiet, after_batch=after_batch)
     except SweepDirError as e:
         print(f"jilqr sweep: error: {e}", file=sys.stderr)
         return 2
@@ -344,6 +390,8 @@ def _cmd_sweep(args):
         print(f"\ninterrupted: finished batches are in {args.out}/; rerun the same command to resume",
               file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGINT, previous)
     wall = time.perf_counter() - t
     if jax.process_index() != 0:
         return 0
@@ -384,5 +432,10 @@ def register(sub):
                     help="noise std of Figures 5 and 6 (default: 0.2 if swept, else the largest)")
     sp.add_argument("--no-figures", action="store_true", help="skip Figures 5 and 6 (two more closed loops)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.add_argument("--distributed", action="store_true",
+                    help="call jax.distributed.initialize() first (several hosts; see docs/design.md)")
+    sp.add_argument("--coordinator", default=None, help="with --distributed: coordinator host:port")
+    sp.add_argument("--num-processes", type=int, default=None, help="with --distributed")
+    sp.add_argument("--process-id", type=int, default=None, help="with --distributed")
     sp.set_defaults(func=_cmd_sweep)
     return sp
