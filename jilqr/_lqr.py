@@ -66,8 +66,8 @@ def backward_pass(d: Derivatives, mu, *, general: bool | None = None, unroll: in
 
     `general=None` picks the closed-form m == 1 path automatically.
     """
-    n = d.f_x.shape[-1]
-    m = d.f_u.shape[-1]
+    n = d.n
+    m = d.f_z.shape[-1] - n
     if general is None:
         general = m != 1
     dtype = d.l_x.dtype
@@ -134,12 +134,7 @@ def backward_pass(d: Derivatives, mu, *, general: bool | None = None, unroll: in
         xs = (d.f_x, d.f_u, d.l_x, d.l_u, d.l_xx, d.l_uu, d.l_ux)
         (_, _, dV1, dV2, ok), (K, k) = jax.lax.scan(step, init, xs, reverse=True, unroll=unroll)
     else:
-        # packing is vectorized over the horizon, outside the scan
-        F = jnp.concatenate([d.f_x, d.f_u], axis=2)
-        L = jnp.concatenate([d.l_x, d.l_u], axis=1)
-        H = jnp.concatenate(
-            [jnp.concatenate([d.l_xx, jnp.swapaxes(d.l_ux, 1, 2)], 2), jnp.concatenate([d.l_ux, d.l_uu], 2)], 1
-        )
+        F, L, H = d.f_z, d.l_z, d.l_zz
         G = jnp.sum(d.f_u * F, axis=1)  # f_u^T [f_x f_u], (N, n+1)
         xs = (F, L, H, G)
         (_, _, dV1, dV2, ok), (K, k) = jax.lax.scan(step_scalar_input, init, xs, reverse=True, unroll=unroll)

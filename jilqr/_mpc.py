@@ -13,9 +13,9 @@ Warm starts (see docs/reproduction.md for the measurements):
   trajectory, which under input noise no real rollout can match, so iLQR rejects every
   step and mu explodes.
 - ``"feedback"`` (default): roll the shifted plan out from the measured state under the
-  feedback law u_i = u_bar_{i+1} + K_{i+1} (x_i - x_bar_{i+1}), with gains from a fresh
-  backward pass on the shifted plan (``feedback_gains="fresh"``) or the previous solve's
-  gains shifted by one step (``"shifted"``). The warm start is then a real rollout.
+  feedback law u_i = u_bar_{i+1} + K_{i+1} (x_i - x_bar_{i+1}), with the previous solve's
+  gains shifted by one step (``feedback_gains="shifted"``, default) or gains from a fresh
+  backward pass on the shifted plan (``"fresh"``). The warm start is then a real rollout.
   ``feedback_gains="none"`` re-simulates the shifted inputs open loop (K = 0), for
   comparison: it drifts apart near the upright.
 """
@@ -42,10 +42,13 @@ class MPCOptions:
     """Static configuration of the MPC loop.
 
     - `solver`: `Options` of each step's iLQR (default: the paper's preset, relaxed
-      acceptance on).
+      acceptance on, with the staged line search: warm steps almost always accept
+      alpha = 1, and the staged search accepts the same alpha as the parallel one).
     - `warm_start`: ``"feedback"`` (default) or ``"shift"``.
-    - `feedback_gains`: ``"fresh"`` (default), ``"shifted"`` or ``"none"`` (open-loop
-      re-simulation), for the feedback warm start.
+    - `feedback_gains`: ``"shifted"`` (default), ``"fresh"`` or ``"none"`` (open-loop
+      re-simulation), for the feedback warm start. Shifted and fresh gains gave the same
+      swing-ups (docs/reproduction.md); shifted ones save a derivative and a backward pass
+      per MPC step.
     - `overwrite_first_input`: the paper's pseudo-code also sets the first input of the
       shifted plan to the input just applied; off by default (see docs/reproduction.md).
     - `max_steps`: cap on MPC steps (the paper: horizon + 500; ``None`` means that).
@@ -53,9 +56,9 @@ class MPCOptions:
     - `error_fn`: x -> scalar distance to the goal; ``None`` never stops early.
     """
 
-    solver: Options = Options.paper()
+    solver: Options = Options.paper(line_search="staged")
     warm_start: str = "feedback"
-    feedback_gains: str = "fresh"
+    feedback_gains: str = "shifted"
     overwrite_first_input: bool = False
     max_steps: int | None = None
     goal_tol: float = 0.01

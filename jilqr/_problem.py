@@ -28,21 +28,52 @@ class Problem:
 
 
 class Derivatives(NamedTuple):
-    """Derivatives along a trajectory of horizon N.
+    """Derivatives along a trajectory of horizon N, stored packed in z = (x, u).
 
-    f_x (N, n, n), f_u (N, n, m), l_x (N, n), l_u (N, m), l_xx (N, n, n), l_uu (N, m, m),
-    l_ux (N, m, n), lf_x (n,), lf_xx (n, n).
+    Stored: `f_z` (N, n, n+m) = [f_x f_u], `l_z` (N, n+m), `l_zz` (N, n+m, n+m),
+    `lf_x` (n,), `lf_xx` (n, n). The blocks f_x (N, n, n), f_u (N, n, m), l_x (N, n),
+    l_u (N, m), l_xx (N, n, n), l_uu (N, m, m), l_ux (N, m, n) are properties (slices).
+    Packing avoids splitting and re-concatenating the arrays between the derivative
+    pass and the backward pass.
     """
 
-    f_x: jax.Array
-    f_u: jax.Array
-    l_x: jax.Array
-    l_u: jax.Array
-    l_xx: jax.Array
-    l_uu: jax.Array
-    l_ux: jax.Array
+    f_z: jax.Array
+    l_z: jax.Array
+    l_zz: jax.Array
     lf_x: jax.Array
     lf_xx: jax.Array
+
+    @property
+    def n(self) -> int:
+        return self.f_z.shape[-2]
+
+    @property
+    def f_x(self):
+        return self.f_z[..., : self.n]
+
+    @property
+    def f_u(self):
+        return self.f_z[..., self.n :]
+
+    @property
+    def l_x(self):
+        return self.l_z[..., : self.n]
+
+    @property
+    def l_u(self):
+        return self.l_z[..., self.n :]
+
+    @property
+    def l_xx(self):
+        return self.l_zz[..., : self.n, : self.n]
+
+    @property
+    def l_uu(self):
+        return self.l_zz[..., self.n :, self.n :]
+
+    @property
+    def l_ux(self):
+        return self.l_zz[..., self.n :, : self.n]
 
 
 def validate(problem: Problem, x0, U0, params):
@@ -111,27 +142,19 @@ def _grad_and_hessian(fun):
 
 
 def derivatives(problem: Problem, X, U, params) -> Derivatives:
-    """Derivatives of dynamics and costs along (X, U), vmapped over the horizon."""
+    """Derivatives of dynamics and costs along (X, U), vmapped over the horizon:
+    `jax.jacfwd` of the dynamics and `jax.hessian`-style forward-over-reverse of the costs,
+    both in z = (x, u)."""
     n = X.shape[-1]
+    Z = jnp.concatenate([X[:-1], U], axis=1)
 
-    f_x, f_u = jax.vmap(jax.jacfwd(problem.dynamics, argnums=(0, 1)), in_axes=(0, 0, None))(
-        X[:-1], U, params
-    )
+    def f_of_z(z):
+        return problem.dynamics(z[:n], z[n:], params)
 
     def l_of_z(z):
         return problem.running_cost(z[:n], z[n:], params)
 
-    Z = jnp.concatenate([X[:-1], U], axis=1)
+    f_z = jax.vmap(jax.jacfwd(f_of_z))(Z)
     l_z, l_zz = jax.vmap(_grad_and_hessian(l_of_z))(Z)
     lf_x, lf_xx = _grad_and_hessian(lambda x: problem.final_cost(x, params))(X[-1])
-    return Derivatives(
-        f_x=f_x,
-        f_u=f_u,
-        l_x=l_z[:, :n],
-        l_u=l_z[:, n:],
-        l_xx=l_zz[:, :n, :n],
-        l_uu=l_zz[:, n:, n:],
-        l_ux=l_zz[:, n:, :n],
-        lf_x=lf_x,
-        lf_xx=lf_xx,
-    )
+    return Derivatives(f_z=f_z, l_z=l_z, l_zz=l_zz, lf_x=lf_x, lf_xx=lf_xx)
