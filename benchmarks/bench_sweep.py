@@ -16,6 +16,12 @@ Two step budgets:
   a full batch of 64 takes too long on a 2-core machine.
 
     .venv/bin/python benchmarks/bench_sweep.py [--quick] [--out benchmarks/sweep_throughput.json]
+
+With several devices (e.g. ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, one per
+core) the batches are sharded over them (`jilqr._sweep` uses shard_map), e.g.
+
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 .venv/bin/python benchmarks/bench_sweep.py \
+        --budgets full --batches 8 --out benchmarks/sweep_throughput_2devices.json
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from jax.sharding import NamedSharding  # noqa: E402
+from jax.sharding import PartitionSpec as P  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -61,12 +69,18 @@ def _batch(problem, x0, U0, params, options, B, seed0):
     seeds = np.arange(seed0, seed0 + B)
     noise = np.full(B, NOISE)
     init_index = np.zeros(B, np.int32)
+    mesh = _sweep._mesh(None)  # all devices, as jilqr.sweep
+    shared, batched = (x0, U_table, params, None), (seeds, noise, init_index)
+    if mesh is not None:
+        assert B % mesh.size == 0, (B, mesh.size)
+        shared = _sweep._to_global(shared, NamedSharding(mesh, P()))
+        batched = _sweep._to_global(batched, NamedSharding(mesh, P(_sweep.AXIS)))
     t = time.perf_counter()
-    compiled = _sweep._run_batch.lower(problem, x0, U_table, params, None, seeds, noise, init_index,
-                                       options=options, plant=None, mesh=None).compile()
+    compiled = _sweep._run_batch.lower(problem, *shared, *batched, options=options, plant=None,
+                                       mesh=mesh).compile()
     compile_s = time.perf_counter() - t
     t = time.perf_counter()
-    stats = compiled(x0, U_table, params, None, seeds, noise, init_index)
+    stats = compiled(*shared, *batched)
     steps = np.asarray(stats.steps)
     wall = time.perf_counter() - t
     return {"batch": B, "compile_s": compile_s, "wall_s": wall, "steps": steps.tolist(),
@@ -79,6 +93,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="smoke test: N = 100, 20 steps, batches 1, 2")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)),
                                                   "sweep_throughput.json"))
+    ap.add_argument("--budgets", default="full,short", help="comma-separated subset of full,short")
+    ap.add_argument("--batches", default=None, help="comma-separated batch sizes (default: 1,8 full; 1,8,64 short)")
     args = ap.parse_args(argv)
     from _common import machine_info
 
@@ -89,6 +105,10 @@ def main(argv=None):
     U0 = jilqr.mpc.initial_guess("zero", horizon, 1, jnp.float64)
     base = jilqr.MPCOptions(error_fn=acrobot.position_error)
     budgets = {"full": (None, (1, 8)), "short": (200, (1, 8, 64))}
+    budgets = {k: v for k, v in budgets.items() if k in args.budgets.split(",")}
+    if args.batches:
+        chosen = tuple(int(b) for b in args.batches.split(","))
+        budgets = {k: (v[0], chosen) for k, v in budgets.items()}
     if args.quick:
         budgets = {"quick": (20, (1, 2))}
     load_start = os.getloadavg()[0]
@@ -97,7 +117,7 @@ def main(argv=None):
         options = base.replace(max_steps=max_steps)
         for row in [_single(problem, x0, U0, params, options, seed=0)] + [
                 _batch(problem, x0, U0, params, options, B, seed0=0) for B in batches]:
-            row.update(budget=name, max_steps=options.steps_for(horizon))
+            row.update(budget=name, max_steps=options.steps_for(horizon), devices=jax.device_count())
             rows.append(row)
             print(f"{name:5s} {str(row['batch']):>10s}: {row['steps_per_s']:8.1f} steps/s "
                   f"({sum(row['steps'])} steps in {row['wall_s']:.2f} s, compile {row['compile_s']:.1f} s, "
