@@ -222,6 +222,7 @@ class Optimality(NamedTuple):
     costate: jax.Array
 
 
+@functools.partial(jax.jit, static_argnames=("problem",))
 def optimality(problem: Problem, X, U, params=None) -> Optimality:
     """Check the KKT conditions that `ImplicitAdjoint` differentiates, at X (N+1, n),
     U (N, m). Traceable and vmappable."""
@@ -308,8 +309,8 @@ def _zero_tangent(x):
 
 _SECOND_ORDER = (
     "jilqr: second-order derivatives (jax.hessian, grad of grad, jvp of grad) through a solve "
-    "with ImplicitAdjoint are not supported. Use UnrolledAdjoint for higher-order derivatives "
-    "of the finite iteration."
+    "with ImplicitAdjoint are not supported. UnrolledAdjoint differentiates the finite iteration "
+    "with plain autodiff instead."
 )
 
 

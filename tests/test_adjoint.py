@@ -148,6 +148,11 @@ def test_lq_gradient_and_tangent_match_dense_kkt_derivative(seed):
     np.testing.assert_allclose(tangent.U, dU, rtol=1e-8, atol=1e-9)
     np.testing.assert_allclose(tangent.cost, d_cost, rtol=1e-8, atol=1e-9)
     np.testing.assert_array_equal(tangent.K, 0.0)
+    # envelope theorem: d cost / d x0 = lam_0 at the optimum
+    _, tangent_x0 = jax.jvp(lambda x0, p: jilqr.solve(LQ, x0, U0, p, LQ_OPTS), (jnp.asarray(x0), pj),
+                            (jnp.asarray(dx0), jax.tree.map(jnp.zeros_like, pj)))
+    lam_0 = jilqr.optimality(LQ, sol.X, sol.U, pj).costate[0]
+    np.testing.assert_allclose(tangent_x0.cost, jnp.dot(lam_0, dx0), rtol=1e-8, atol=1e-10)
 
 
 def test_vmap_of_grad_and_grad_of_vmap():
