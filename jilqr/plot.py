@@ -195,9 +195,10 @@ def steps_histogram(steps, title="MPC steps to goal", bins=30):
     data = [np.asarray(v) for v in groups.values()]
     nonempty = [d for d in data if d.size]
     edges = np.histogram_bin_edges(np.concatenate(nonempty), bins=bins) if nonempty else bins
+    style = dict(alpha=0.6) if len(groups) <= 2 else dict(histtype="step", lw=1.6)  # outlines stay readable
     for label, d in zip(groups, data):
         if d.size:
-            ax.hist(d, bins=edges, alpha=0.6, label=f"{label} (n={d.size})" if label is not None else None)
+            ax.hist(d, bins=edges, label=f"{label} (n={d.size})" if label is not None else None, **style)
     ax.set(xlabel="MPC steps to goal", ylabel="seeds", title=title)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
