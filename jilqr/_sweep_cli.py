@@ -94,7 +94,10 @@ def open_dir(out: str, args: dict) -> dict:
     os.makedirs(out, exist_ok=True)
     if glob.glob(os.path.join(out, "batch_*.npz")):
         raise SweepDirError(f"{out} holds batch files but no {MANIFEST}; choose another --out")
-    manifest = {"format": FORMAT, "args": args, "created": time.strftime("%Y-%m-%d %H:%M:%S")}
+    from . import __version__
+
+    manifest = {"format": FORMAT, "args": args, "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+                "jilqr": __version__}
     _write_json(path, manifest)
     return manifest
 
@@ -140,6 +143,20 @@ def batch_wall_times(out: str) -> list[float]:
 # ----------------------------------------------------------------------------- the sweep
 
 
+def describe_options(options) -> dict:
+    """`MPCOptions` (with its solver `Options`) as plain JSON values; callables by name."""
+    import dataclasses
+
+    def plain(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if callable(v):
+            return f"{getattr(v, '__module__', '?')}.{getattr(v, '__qualname__', repr(v))}"
+        return list(v) if isinstance(v, tuple) else v
+
+    return plain(options)
+
+
 def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds, inits, horizon,
                  options, batch: int, devices=None, progress: bool = True, after_batch=None):
     """Run (or resume) a sweep into `out`: `args` (plain JSON values) go into the manifest
@@ -154,8 +171,11 @@ def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds
         os.remove(path)
     labels = init_labels(inits)
     plan = SweepPlan(tuple(float(s) for s in noise_stds), labels, tuple(int(s) for s in seeds), int(batch))
+    # The plan and every MPC / solver option go in too: a rerun after a change of defaults
+    # must not mix results computed under two settings.
     manifest_args = dict(args, plan={"noise_stds": list(plan.noise_stds), "inits": list(labels),
-                                     "seeds": list(plan.seeds), "batch": plan.batch, "horizon": horizon})
+                                     "seeds": list(plan.seeds), "batch": plan.batch, "horizon": horizon},
+                         options=describe_options(options))
     is_main = jax.process_index() == 0
     error, done = None, np.zeros(plan.n_batches, bool)
     if is_main:
@@ -328,7 +348,8 @@ def _result_args(args) -> dict:
         "system": "acrobot", "seeds": args.seeds, "seed_start": args.seed_start,
         "noise_std": _floats(args.noise_std), "init": _inits(args.init), "batch": args.batch,
         "horizon": args.horizon, "max_steps": args.max_steps, "float32": args.float32,
-        "warm_start": args.warm_start, "cost": args.cost,
+        "warm_start": args.warm_start, "feedback_gains": args.feedback_gains,
+        "line_search": args.line_search, "cost": args.cost,
     }
 
 
@@ -355,6 +376,9 @@ def _cmd_sweep(args):
     x0 = acrobot.x0(dtype)
     options = jilqr.MPCOptions(warm_start=args.warm_start, error_fn=acrobot.position_error,
                                max_steps=args.max_steps)
+    options = options.replace(
+        feedback_gains=args.feedback_gains or options.feedback_gains,
+        solver=options.solver.replace(line_search=args.line_search or options.solver.line_search))
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
     noise_stds = result_args["noise_std"]
     inits = result_args["init"]
@@ -425,6 +449,10 @@ def register(sub):
     sp.add_argument("--max-steps", type=int, default=None, help="cap on MPC steps (default: horizon + 500)")
     sp.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     sp.add_argument("--warm-start", choices=("feedback", "shift"), default="feedback")
+    sp.add_argument("--feedback-gains", choices=("shifted", "fresh", "none"), default=None,
+                    help="gains of the feedback warm start (default: MPCOptions' default)")
+    sp.add_argument("--line-search", choices=("staged", "parallel"), default=None,
+                    help="line search of each step's iLQR (default: MPCOptions' default)")
     sp.add_argument("--cost", choices=("smooth-abs", "quadratic"), default="smooth-abs")
     sp.add_argument("--out", required=True, help="output directory (resumable)")
     sp.add_argument("--figure-seed", type=int, default=None, help="seed of Figures 5 and 6 (default: the first)")

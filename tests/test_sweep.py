@@ -152,6 +152,9 @@ def test_mismatched_arguments_raise(reference, tmp_path):
     with pytest.raises(_sweep_cli.SweepDirError, match=r"plan.seeds: stored \[0, 1, 2, 3\], given \[0, 1, 2\]"):
         _sweep_cli.sweep_to_dir(ref_dir, ARGS, PENDULUM, X0, pendulum_params(), options=OPTS, batch=BATCH,
                                 progress=False, **dict(GRID, seeds=(0, 1, 2)))
+    with pytest.raises(_sweep_cli.SweepDirError, match="options.goal_tol: stored 0.05, given 0.06"):
+        _sweep_cli.sweep_to_dir(ref_dir, ARGS, PENDULUM, X0, pendulum_params(), options=OPTS.replace(goal_tol=0.06),
+                                batch=BATCH, progress=False, **GRID)
     with pytest.raises(_sweep_cli.SweepDirError, match="max_steps: stored 80, given 90"):
         _sweep_cli.open_dir(ref_dir, json.load(open(os.path.join(ref_dir, "manifest.json")))["args"]
                             | {"max_steps": 90})
