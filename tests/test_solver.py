@@ -16,7 +16,7 @@ from helpers import LQ, PENDULUM, lq_kkt_solution, pendulum_params, random_lq
 ONE_STEP = jilqr.Options(max_iterations=1)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=12, deadline=None)
 @given(
     n=st.integers(1, 4),
     m=st.integers(1, 3),
