@@ -2,7 +2,8 @@
 beside a single `jilqr.mpc.run` (issue 5).
 
 The acrobot paper scenario (N = 1000, smooth-abs costs, zero initial guess, feedback warm
-start, input noise std 0.2, float64). Every configuration is compiled ahead of time
+start with `MPCOptions`' default gains and line search (recorded in the JSON), input noise
+std 0.2, float64). Every configuration is compiled ahead of time
 (`jit(...).lower(...).compile()`, reported as compile_s) and then timed on one call, so
 the timed wall excludes compilation. Throughput counts useful steps: the sum over the
 batch of each seed's MPC steps. A vmapped batch runs in lockstep until its last seed is
@@ -95,6 +96,8 @@ def main(argv=None):
                                                   "sweep_throughput.json"))
     ap.add_argument("--budgets", default="full,short", help="comma-separated subset of full,short")
     ap.add_argument("--batches", default=None, help="comma-separated batch sizes (default: 1,8 full; 1,8,64 short)")
+    ap.add_argument("--line-search", choices=("staged", "parallel"), default=None,
+                    help="override MPCOptions' default line search")
     args = ap.parse_args(argv)
     from _common import machine_info
 
@@ -104,6 +107,8 @@ def main(argv=None):
     x0 = acrobot.x0(jnp.float64)
     U0 = jilqr.mpc.initial_guess("zero", horizon, 1, jnp.float64)
     base = jilqr.MPCOptions(error_fn=acrobot.position_error)
+    if args.line_search:
+        base = base.replace(solver=base.solver.replace(line_search=args.line_search))
     budgets = {"full": (None, (1, 8)), "short": (200, (1, 8, 64))}
     budgets = {k: v for k, v in budgets.items() if k in args.budgets.split(",")}
     if args.batches:
@@ -122,8 +127,10 @@ def main(argv=None):
             print(f"{name:5s} {str(row['batch']):>10s}: {row['steps_per_s']:8.1f} steps/s "
                   f"({sum(row['steps'])} steps in {row['wall_s']:.2f} s, compile {row['compile_s']:.1f} s, "
                   f"lockstep efficiency {row['lockstep_efficiency']:.2f}, reached {row['reached']})", flush=True)
+    from jilqr._sweep_cli import describe_options
+
     out = {"scenario": {"system": "acrobot", "horizon": horizon, "noise_std": NOISE, "init": "zero",
-                        "warm_start": "feedback", "dtype": "float64", "seeds": "0..batch-1"},
+                        "dtype": "float64", "seeds": "0..batch-1", "options": describe_options(base)},
            "machine": machine_info(), "load_average_1min": {"start": load_start, "end": os.getloadavg()[0]},
            "rows": rows}
     with open(args.out, "w") as f:

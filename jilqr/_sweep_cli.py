@@ -167,8 +167,6 @@ def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds
     from ._progress import ProgressBar
     from ._sweep import SweepPlan, init_labels, sweep
 
-    for path in glob.glob(os.path.join(out, "*.tmp")):  # left by a run killed mid-write
-        os.remove(path)
     labels = init_labels(inits)
     plan = SweepPlan(tuple(float(s) for s in noise_stds), labels, tuple(int(s) for s in seeds), int(batch))
     # The plan and every MPC / solver option go in too: a rerun after a change of defaults
@@ -181,6 +179,8 @@ def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds
     if is_main:
         try:
             open_dir(out, manifest_args)
+            for path in glob.glob(os.path.join(out, "*.*.tmp")):  # left by a run killed mid-write
+                os.remove(path)
             done = np.array([os.path.exists(batch_path(out, b)) for b in range(plan.n_batches)])
         except SweepDirError as e:
             error = e
