@@ -243,6 +243,28 @@ def write_report(R, path):
     w("")
     w(_table([h], list(h.keys()), {k: "{:.3g}" for k in h}))
     w("")
+    w("## Targets (issue 6: 2-core CPU, N = 1000, float64)")
+    w("")
+    w("| target | measured | met |")
+    w("|---|---|---|")
+    for name, value, goal, better in (
+        ("ms per cold iLQR iteration, parallel search (<= 2)", h.get("ms_per_iteration_cold"), 2.0, "low"),
+        ("ms per warm MPC step (<= 1.5)", h.get("ms_per_warm_mpc_step"), 1.5, "low"),
+        ("real-time factor (>= 3)", h.get("realtime_factor"), 3.0, "high"),
+    ):
+        met = None if value is None else (value <= goal if better == "low" else value >= goal)
+        w(f"| {name} | {'-' if value is None else f'{value:.3g}'} | {'-' if met is None else ('yes' if met else 'no')} |")
+    la = R.get("loadavg")
+    if R.get("loadavg_observed"):
+        w("")
+        w(f"Load during this run: {R['loadavg_observed']}. Absolute times are inflated by the shared CPU; "
+          "`benchmarks/quiet_check.py` repeats the headline numbers in one minute.")
+    if la and "end" in la:
+        w("")
+        w(f"Load average (1 min) at the start and end of the suite: {la['start']:.2f} and {la['end']:.2f} on "
+          f"{m['cores']} cores. A load near or above the core count means another process shared the CPU and "
+          "the absolute times above are inflated; see the closing notes / docs/design.md for quiet-machine numbers.")
+    w("")
     w("## Cold vs warm start")
     w("")
     w(_table(R["cold_vs_warm"], ["cost", "init", "noise", "first_iterations", "warm_mean", "warm_p95", "warm_max",
@@ -320,11 +342,17 @@ def main(argv=None):
     ap.add_argument("--out", default=os.path.join(HERE, "RESULTS.md"))
     ap.add_argument("--json", default=os.path.join(HERE, "results.json"))
     ap.add_argument("--skip", default="", help="comma-separated sections to skip")
+    ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the existing JSON")
     args = ap.parse_args(argv)
+    if args.report_only:
+        with open(args.json) as f:
+            write_report(json.load(f), args.out)
+        return
     skip = set(filter(None, args.skip.split(",")))
     t0 = time.perf_counter()
     N = 200 if args.quick else 1000
-    R = {"machine": machine_info(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "quick": args.quick}
+    R = {"machine": machine_info(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "quick": args.quick,
+         "loadavg": {"start": os.getloadavg()[0]}}
     R["crocoddyl"] = {"skipped": True} if "crocoddyl" in skip else crocoddyl_section(N)
     _log(f"crocoddyl: {json.dumps(R['crocoddyl'])[:400]}")
     R["speed"] = [] if "speed" in skip else speed(
@@ -350,6 +378,7 @@ def main(argv=None):
     }
     R.update(R["headline"])
     R["total_s"] = time.perf_counter() - t0
+    R["loadavg"]["end"] = os.getloadavg()[0]
     with open(args.json, "w") as f:
         json.dump(R, f, indent=1)
     write_report(R, args.out)
