@@ -44,12 +44,8 @@ def _mv(A, v):  # A v
     return jnp.sum(A * v[None, :], axis=1)
 
 
-def _solve_spd(S, B, general: bool):
+def _solve_spd(S, B):
     """Solve S X = B for an (m, m) S that should be positive definite; return (X, ok)."""
-    if not general:  # m == 1: closed form
-        s = S[0, 0]
-        ok = s > 0
-        return B / jnp.where(ok, s, 1.0), ok
     L = jnp.linalg.cholesky(S)
     ok = jnp.all(jnp.isfinite(L))
     L = jnp.where(ok, L, jnp.eye(S.shape[0], dtype=S.dtype))
@@ -114,7 +110,7 @@ def backward_pass(d: Derivatives, mu, *, general: bool | None = None, unroll: in
         Q_ux_reg = Q_ux + mu * _mTm(f_u, f_x)
         Q_uu_reg = 0.5 * (Q_uu_reg + Q_uu_reg.T)
         rhs = jnp.concatenate([Q_u[:, None], Q_ux_reg], axis=1)  # (m, 1 + n)
-        sol, step_ok = _solve_spd(Q_uu_reg, rhs, general)
+        sol, step_ok = _solve_spd(Q_uu_reg, rhs)
         k = -sol[:, 0]  # eq. 6c
         K = -sol[:, 1:]  # eq. 6d
         # eq. 7a, 7b with unregularized Q_uu, Q_ux
