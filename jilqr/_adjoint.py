@@ -20,6 +20,11 @@ tangent is one more backward and one forward sweep. The rule is written as a
 `jax.custom_jvp`, so forward mode (`jax.jvp`, `jax.jacfwd`) works, and reverse mode
 (`jax.grad`, `jax.vjp`) is its transpose, computed by JAX: the adjoint of the same LQR.
 Nothing is stored per iLQR iteration.
+
+With input bounds the active set is fixed at the solution: a component of u_i that sits on
+its bound is held there (its tangent is the bound's tangent, so derivatives in `bounds`
+come out too), and the recursion runs on the free block. Both the factorization and the
+tangent sweep are `_riccati.sweep` with a masked symmetric solve (`KKTGains`).
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ import numpy as np
 
 from ._options import Options
 from ._problem import Problem, trajectory_cost
+from ._riccati import GainSolver, StageGains, free_block_gains, sweep
 from ._solution import Solution
 
 
@@ -43,7 +49,8 @@ from ._solution import Solution
 class AbstractAdjoint:
     """How `jilqr.solve` is differentiated. Subclasses are frozen, hashable dataclasses."""
 
-    def solve(self, solve_fn: Callable, problem: Problem, x0, U0, params, options: Options) -> Solution:
+    def solve(self, solve_fn: Callable, problem: Problem, x0, U0, params, options: Options,
+              bounds=None) -> Solution:
         raise NotImplementedError
 
 
@@ -51,9 +58,12 @@ class AbstractAdjoint:
 class ImplicitAdjoint(AbstractAdjoint):
     """Differentiate the optimality (KKT) conditions at the returned (X, U) (the default).
 
-    - Derivatives of `X`, `U` and `cost` with respect to `x0` and any floating leaf of
-      `params`, in reverse mode (`jax.grad`, `jax.vjp`) and forward mode (`jax.jvp`,
-      `jax.jacfwd`), under `jax.jit` and `jax.vmap`.
+    - Derivatives of `X`, `U` and `cost` with respect to `x0`, any floating leaf of
+      `params` and the `bounds`, in reverse mode (`jax.grad`, `jax.vjp`) and forward mode
+      (`jax.jvp`, `jax.jacfwd`), under `jax.jit` and `jax.vmap`.
+    - With bounds, the active set is that of the returned U (components on a bound); it is
+      held fixed, which is the derivative wherever the active set does not change under the
+      perturbation (strict complementarity). An active component moves with its bound.
     - The derivative with respect to `U0` is zero: the optimum does not depend on where
       the iteration started.
     - `K`, `k`, `mu` and `history` carry zero derivatives; integer and boolean outputs
@@ -73,11 +83,11 @@ class ImplicitAdjoint(AbstractAdjoint):
     - Second-order derivatives (`jax.hessian`, grad of grad) raise `NotImplementedError`.
     """
 
-    def solve(self, solve_fn, problem, x0, U0, params, options):
-        def primal(x0, U0, params):
-            return solve_fn(problem, x0, U0, params, options)
+    def solve(self, solve_fn, problem, x0, U0, params, options, bounds=None):
+        def primal(x0, U0, params, bounds):
+            return solve_fn(problem, x0, U0, params, options, bounds=bounds)
 
-        return implicit_solution(primal, problem, x0, U0, params)
+        return implicit_solution(primal, problem, x0, U0, params, bounds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,45 +100,44 @@ class UnrolledAdjoint(AbstractAdjoint):
     the finite iteration, which approaches the implicit one as the iteration converges;
     the derivative with respect to `U0` is not exactly zero. Where a Cholesky factorization
     of the backward pass fails (m > 1, rejected iterations) the derivative may be NaN.
+    With bounds (m = 1 only) it differentiates through the clipping; m > 1 with bounds
+    raises `NotImplementedError`.
     """
 
-    def solve(self, solve_fn, problem, x0, U0, params, options):
-        return solve_fn(problem, x0, U0, params, options, fixed_iterations=True)
+    def solve(self, solve_fn, problem, x0, U0, params, options, bounds=None):
+        if bounds is not None and U0.shape[-1] > 1:
+            raise NotImplementedError(
+                "jilqr: UnrolledAdjoint with bounds is supported for m = 1 only: with m > 1 the box QP "
+                "of the backward pass is a lax.while_loop, which reverse-mode autodiff cannot unroll. "
+                "Use ImplicitAdjoint (the default), which differentiates bounded solutions exactly."
+            )
+        return solve_fn(problem, x0, U0, params, options, fixed_iterations=True, bounds=bounds)
 
 
 # ----------------------------------------------------------------------------- KKT factorization
-
-
-def _mv(A, v):  # A v
-    return jnp.sum(A * v[None, :], axis=1)
 
 
 def _mTv(A, v):  # A^T v
     return jnp.sum(A * v[:, None], axis=0)
 
 
-def _mTm(A, B):  # A^T B
-    return jnp.sum(A[:, :, None] * B[:, None, :], axis=0)
-
-
 class KKTFactor(NamedTuple):
     """The exact-Hessian Riccati factorization of the KKT system at (X, U).
 
     - `lam`: (N+1, n) costates lam_0 .. lam_N (lam_0 is d cost / d x0).
-    - `f_x`: (N, n, n), `f_u`: (N, n, m).
-    - `K`: (N, m, n) gains, `Quu_inv`: (N, m, m) inverses of Q_uu.
-    - `P`: (N+1, n, n) value Hessians P_0 .. P_N.
+    - `F`: (N, n, n+m) = [f_x f_u]; `H`: (N, n+m, n+m) Hessians of l + lam_{i+1}^T f.
+    - `K`: (N, m, n) gains of the free block (zero rows for active components).
     - `Q_u`: (N, m) stationarity residual l_u + f_u^T lam_{i+1}.
-    - `min_eig`: (N,) smallest eigenvalue of each Q_uu; `invertible`: (N,) bool.
+    - `free`: (N, m) bool, components not on a bound.
+    - `min_eig`: (N,) smallest eigenvalue of each free block of Q_uu; `invertible`: (N,) bool.
     """
 
     lam: jax.Array
-    f_x: jax.Array
-    f_u: jax.Array
+    F: jax.Array
+    H: jax.Array
     K: jax.Array
-    Quu_inv: jax.Array
-    P: jax.Array
     Q_u: jax.Array
+    free: jax.Array
     min_eig: jax.Array
     invertible: jax.Array
 
@@ -143,74 +152,100 @@ def _lagrangian_stage(problem: Problem, n: int):
     return h
 
 
-def _inverse_sym(S):
-    """Inverse of a small symmetric (m, m) S, which may be indefinite.
+class KKTGains(GainSolver):
+    """Gains of the KKT system: Q_uu may be indefinite (a saddle point still has an
+    implicit derivative), the components ``~free`` are held at ``k_fixed``. Per-stage
+    inputs (free, k_fixed); aux (smallest free eigenvalue, invertible). A numerically
+    singular free block gives NaN gains, so that derivatives which do not exist come out
+    NaN."""
 
-    Returns (inverse, smallest eigenvalue, invertible); a numerically singular S gives a
-    NaN inverse, so that derivatives which do not exist come out NaN.
-    """
-    m = S.shape[0]
-    eps = jnp.finfo(S.dtype).eps
-    if m == 1:
-        s = S[0, 0]
-        ok = jnp.abs(s) > 0
-        inv = jnp.where(ok, 1.0 / jnp.where(ok, s, 1.0), jnp.nan)
-        return inv.reshape(1, 1), s, ok
-    w, V = jnp.linalg.eigh(S)
-    ok = jnp.all(jnp.isfinite(w)) & (jnp.min(jnp.abs(w)) > 1e3 * eps * jnp.max(jnp.abs(w)))
-    inv_w = jnp.where(ok, 1.0 / jnp.where(w == 0, 1.0, w), jnp.nan)
-    return (V * inv_w[None, :]) @ V.T, w[0], ok
+    def __call__(self, Q_uu, Q_u, Q_ux, xs, carry):
+        free, k_fixed = xs
+        m = Q_uu.shape[0]
+        eps = jnp.finfo(Q_uu.dtype).eps
+        if m == 1:
+            s = Q_uu[0, 0]
+            ok = (jnp.abs(s) > 0) | ~free[0]
+            inv = jnp.where(ok, 1.0 / jnp.where(s == 0, 1.0, s), jnp.nan)
+            k = jnp.where(free, -Q_u * inv, k_fixed)
+            K = jnp.where(free[:, None], -Q_ux * inv, 0.0)
+            min_eig = jnp.where(free[0], s, jnp.inf)
+            return StageGains(k=k, K=K, ok=ok, aux=(min_eig, ok))
+        # The fixed diagonal is filled above the spectral radius of the free block, so the
+        # smallest eigenvalue of the masked matrix is the free block's.
+        S = 0.5 * (Q_uu + Q_uu.T)
+        fill = 1.0 + jnp.sum(jnp.abs(S))
+        found = {}
+
+        def factor(Sm):
+            w, V = jnp.linalg.eigh(Sm)
+            ok = jnp.all(jnp.isfinite(w)) & (jnp.min(jnp.abs(w)) > 1e3 * eps * jnp.max(jnp.abs(w)))
+            inv_w = jnp.where(ok, 1.0 / jnp.where(w == 0, 1.0, w), jnp.nan)
+            found["w"] = w
+            Vs = V * inv_w[None, :]
+
+            def solve(B):
+                return jnp.tensordot(Vs, jnp.tensordot(V.T, B, axes=1), axes=1)
+
+            return solve, ok
+
+        k, K, ok = free_block_gains(S, Q_u, Q_ux, free, k_fixed, factor, fill=fill)
+        min_eig = jnp.where(jnp.any(free), found["w"][0], jnp.inf)
+        return StageGains(k=k, K=K, ok=ok, aux=(min_eig, ok))
 
 
-def kkt_factor(problem: Problem, X, U, params) -> KKTFactor:
-    """Costates and the exact-Hessian Riccati factorization at (X, U). Traceable."""
+def active_set(U, bounds):
+    """(N, m) bool: components of U on a bound (the forward pass clips exactly onto them)."""
+    if bounds is None:
+        return jnp.zeros(U.shape, bool)
+    lower, upper = bounds
+    return (U <= lower) | (U >= upper)
+
+
+def _stage_derivatives(problem: Problem, X, U, params):
+    n = X.shape[-1]
+    Z = jnp.concatenate([X[:-1], U], axis=1)
+    F = jax.vmap(jax.jacfwd(lambda z, p: problem.dynamics(z[:n], z[n:], p)), in_axes=(0, None))(Z, params)
+    l_z = jax.vmap(jax.grad(lambda z, p: problem.running_cost(z[:n], z[n:], p)), in_axes=(0, None))(Z, params)
+    return Z, F, l_z
+
+
+def kkt_factor(problem: Problem, X, U, params, bounds=None) -> KKTFactor:
+    """Costates and the exact-Hessian Riccati factorization at (X, U), with the active set
+    of `bounds` held fixed. Traceable."""
     N, m = U.shape
     n = X.shape[-1]
-    xs = X[:-1]
-    f_x, f_u = jax.vmap(jax.jacfwd(problem.dynamics, argnums=(0, 1)), in_axes=(0, 0, None))(xs, U, params)
-    l_x, l_u = jax.vmap(jax.grad(problem.running_cost, argnums=(0, 1)), in_axes=(0, 0, None))(xs, U, params)
+    Z, F, l_z = _stage_derivatives(problem, X, U, params)
     lf_x = jax.grad(problem.final_cost)(X[-1], params)
     lf_xx = jax.hessian(problem.final_cost)(X[-1], params)
 
     def costate(lam_next, inputs):
-        fx, lx = inputs
-        return lx + _mTv(fx, lam_next), lam_next
+        F_i, lz = inputs
+        return lz[:n] + _mTv(F_i[:, :n], lam_next), lam_next
 
-    lam_0, lam_next = jax.lax.scan(costate, lf_x, (f_x, l_x), reverse=True)
+    lam_0, lam_next = jax.lax.scan(costate, lf_x, (F, l_z), reverse=True)
     lam = jnp.concatenate([lam_0[None], lam_next], axis=0)
-    Q_u = l_u + jax.vmap(_mTv)(f_u, lam_next)
+    Q_u = l_z[:, n:] + jax.vmap(_mTv)(F[:, :, n:], lam_next)
 
     h = _lagrangian_stage(problem, n)
-    Z = jnp.concatenate([xs, U], axis=1)
     H = jax.vmap(jax.hessian(h), in_axes=(0, 0, None))(Z, lam_next, params)
-
-    def riccati(P_next, inputs):
-        A, B, H_i = inputs
-        PA = _mTm(P_next, A)  # P symmetric: P A
-        PB = _mTm(P_next, B)
-        Qxx = H_i[:n, :n] + _mTm(A, PA)
-        Quu = H_i[n:, n:] + _mTm(B, PB)
-        Qux = H_i[n:, :n] + _mTm(B, PA)
-        Quu = 0.5 * (Quu + Quu.T)
-        Quu_inv, min_eig, ok = _inverse_sym(Quu)
-        K = -_mTm(Quu_inv, Qux)  # Quu_inv symmetric
-        P = Qxx + _mTm(Qux, K)
-        P = 0.5 * (P + P.T)
-        return P, (K, Quu_inv, P_next, min_eig, ok)
-
-    P_0, (K, Quu_inv, P_next, min_eig, ok) = jax.lax.scan(riccati, lf_xx, (f_x, f_u, H), reverse=True)
-    P = jnp.concatenate([P_0[None], P_next], axis=0)
-    return KKTFactor(lam, f_x, f_u, K, Quu_inv, P, Q_u, min_eig, ok)
+    free = ~active_set(U, bounds)
+    r = sweep(F, jnp.zeros_like(l_z), H, jnp.zeros_like(lf_x), lf_xx, KKTGains(),
+              solver_xs=(free, jnp.zeros_like(U)))
+    min_eig, invertible = r.aux
+    return KKTFactor(lam, F, H, r.K, Q_u, free, min_eig, invertible)
 
 
 class Optimality(NamedTuple):
     """First- and second-order optimality of a trajectory, from `jilqr.optimality`.
 
-    - `stationarity`: max_i |l_u + f_u^T lam_{i+1}|, the KKT residual (0 at a stationary
-      point; the dynamics residual is 0 for every rollout).
-    - `min_eigenvalue`: smallest eigenvalue of the exact-Hessian Q_uu over the horizon.
+    - `stationarity`: the KKT residual: max_i of |l_u + f_u^T lam_{i+1}| over free
+      components and, with bounds, of the wrong-signed multiplier over active ones (0 at a
+      KKT point of the box problem; the dynamics residual is 0 for every rollout).
+    - `min_eigenvalue`: smallest eigenvalue of the exact-Hessian Q_uu (free blocks) over
+      the horizon.
     - `local_minimum`: every Q_uu positive definite: with zero stationarity, a strict local
-      minimum (second-order sufficient condition).
+      minimum (second-order sufficient condition, with strict complementarity).
     - `invertible`: every Q_uu invertible: the implicit derivative exists (else NaN).
     - `costate`: (N+1, n) lam_0 .. lam_N; lam_0 is the gradient of the cost in x0.
     """
@@ -222,13 +257,27 @@ class Optimality(NamedTuple):
     costate: jax.Array
 
 
+def projected_gradient(U, Q_u, bounds):
+    """The box-projected gradient: Q_u on free components; on a lower (upper) bound only the
+    part that points into the box, min(Q_u, 0) (max(Q_u, 0))."""
+    if bounds is None:
+        return Q_u
+    lower, upper = bounds
+    at_lower, at_upper = U <= lower, U >= upper
+    return jnp.where(at_lower, jnp.minimum(Q_u, 0.0), jnp.where(at_upper, jnp.maximum(Q_u, 0.0), Q_u))
+
+
 @functools.partial(jax.jit, static_argnames=("problem",))
-def optimality(problem: Problem, X, U, params=None) -> Optimality:
+def optimality(problem: Problem, X, U, params=None, bounds=None) -> Optimality:
     """Check the KKT conditions that `ImplicitAdjoint` differentiates, at X (N+1, n),
-    U (N, m). Traceable and vmappable."""
-    fac = kkt_factor(problem, jnp.asarray(X), jnp.asarray(U), params)
+    U (N, m), optionally for the box problem with `bounds` (lower, upper). Traceable and
+    vmappable."""
+    U = jnp.asarray(U)
+    if bounds is not None:
+        bounds = tuple(jnp.broadcast_to(jnp.asarray(b, U.dtype), U.shape) for b in bounds)
+    fac = kkt_factor(problem, jnp.asarray(X), U, params, bounds)
     return Optimality(
-        stationarity=jnp.max(jnp.abs(fac.Q_u)),
+        stationarity=jnp.max(jnp.abs(projected_gradient(U, fac.Q_u, bounds))),
         min_eigenvalue=jnp.min(fac.min_eig),
         local_minimum=jnp.all(fac.min_eig > 0) & jnp.all(fac.invertible),
         invertible=jnp.all(fac.invertible),
@@ -260,36 +309,42 @@ def _has_float_leaves(tree) -> bool:
     return any(jnp.issubdtype(jnp.result_type(x), jnp.inexact) for x in jax.tree_util.tree_leaves(tree))
 
 
+def _bound_tangent(U, bounds, bounds_dot):
+    """Tangent of the active components: the tangent of the bound they sit on."""
+    if bounds is None:
+        return jnp.zeros_like(U)
+    lower, upper = bounds
+    if bounds_dot is None:
+        return jnp.zeros_like(U)
+    lo_dot, hi_dot = (jnp.zeros_like(U) if b is None else jnp.broadcast_to(b, U.shape) for b in bounds_dot)
+    return jnp.where(U <= lower, lo_dot, jnp.where(U >= upper, hi_dot, 0.0))
+
+
 @functools.partial(jax.jit, static_argnames=("problem",))
-def solution_tangent(problem: Problem, X, U, params, x0_dot, params_dot):
+def solution_tangent(problem: Problem, X, U, params, x0_dot, params_dot, bounds=None, bounds_dot=None):
     """Tangent (X_dot, U_dot, cost_dot) of the KKT solution at (X, U) in the direction
-    (x0_dot, params_dot): eq. dw = -(dF/dw)^-1 dF/dtheta of the module docstring."""
+    (x0_dot, params_dot, bounds_dot): dw = -(dF/dw)^-1 dF/dtheta of the module docstring,
+    as one more Riccati sweep (the same `_riccati.sweep` as the factorization, now with the
+    linear terms and offsets of the direction) and one forward sweep."""
     N, m = U.shape
     n = X.shape[-1]
-    fac = kkt_factor(problem, X, U, params)
+    fac = kkt_factor(problem, X, U, params, bounds)
     if _has_float_leaves(params):
         q, c, q_f = _linear_terms(problem, X, U, fac.lam, params, params_dot)
     else:
         q = jnp.zeros((N, n + m), X.dtype)
         c = jnp.zeros((N, n), X.dtype)
         q_f = jnp.zeros((n,), X.dtype)
-
-    def backward(p_next, inputs):
-        A, B, K, Quu_inv, P_next, q_i, c_i = inputs
-        s = p_next + _mv(P_next, c_i)
-        Q_x = q_i[:n] + _mTv(A, s)
-        Q_u = q_i[n:] + _mTv(B, s)
-        k = -_mv(Quu_inv, Q_u)
-        return Q_x + _mTv(K, Q_u), k  # p = Q_x + K^T Q_u (as k = -Q_uu^-1 Q_u)
-
-    _, k = jax.lax.scan(backward, q_f, (fac.f_x, fac.f_u, fac.K, fac.Quu_inv, fac.P[1:], q, c), reverse=True)
+    u_fixed = _bound_tangent(U, bounds, bounds_dot)
+    lf_xx = jax.hessian(problem.final_cost)(X[-1], params)
+    r = sweep(fac.F, q, fac.H, q_f, lf_xx, KKTGains(), solver_xs=(fac.free, u_fixed), c=c)
 
     def forward(x, inputs):
-        A, B, K, k_i, c_i = inputs
-        u = _mv(K, x) + k_i
-        return _mv(A, x) + _mv(B, u) + c_i, (x, u)
+        F_i, K, k_i, c_i = inputs
+        u = jnp.sum(K * x[None, :], axis=1) + k_i
+        return jnp.sum(F_i * jnp.concatenate([x, u])[None, :], axis=1) + c_i, (x, u)
 
-    x_last, (X_dot, U_dot) = jax.lax.scan(forward, x0_dot, (fac.f_x, fac.f_u, fac.K, k, c))
+    x_last, (X_dot, U_dot) = jax.lax.scan(forward, x0_dot, (fac.F, r.K, r.k, c))
     X_dot = jnp.concatenate([X_dot, x_last[None]], axis=0)
     _, cost_dot = jax.jvp(
         lambda X, U, p: trajectory_cost(problem, X, U, p), (X, U, params), (X_dot, U_dot, params_dot)
@@ -325,27 +380,28 @@ def _first_order_only_jvp(primals, tangents):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def implicit_solution(primal: Callable, problem: Problem, x0, warm, params) -> Solution:
-    """``primal(x0, warm, params) -> Solution``, differentiated implicitly in x0 and params.
+def implicit_solution(primal: Callable, problem: Problem, x0, warm, params, bounds=None) -> Solution:
+    """``primal(x0, warm, params, bounds) -> Solution``, differentiated implicitly in x0,
+    params and bounds.
 
     `warm` (where the iteration starts: U0, or a warm-start plan) gets zero derivatives.
     The returned solution must start at x0 (``X[0] == x0``).
     """
-    return primal(x0, warm, params)
+    return primal(x0, warm, params, bounds)
 
 
 @implicit_solution.defjvp
 def _implicit_solution_jvp(primal, problem, primals, tangents):
-    x0, warm, params = primals
-    x0_dot, _, params_dot = tangents
+    x0, warm, params, bounds = primals
+    x0_dot, _, params_dot, bounds_dot = tangents
     # The primal solve runs on undifferentiated values. Should an outer transformation
     # differentiate them once more (second order), `_first_order_only` sees a tangent and
     # raises, instead of differentiating the while loop or mixing rules silently.
     marked = jax.tree.map(
         lambda v: _first_order_only(v) if jnp.issubdtype(jnp.result_type(v), jnp.inexact) else v,
-        (x0, warm, params),
+        (x0, warm, params, bounds),
     )
     sol = primal(*marked)
-    X_dot, U_dot, cost_dot = solution_tangent(problem, sol.X, sol.U, params, x0_dot, params_dot)
+    X_dot, U_dot, cost_dot = solution_tangent(problem, sol.X, sol.U, params, x0_dot, params_dot, bounds, bounds_dot)
     sol_dot = jax.tree.map(_zero_tangent, sol)._replace(X=X_dot, U=U_dot, cost=cost_dot)
     return sol, sol_dot

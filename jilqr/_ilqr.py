@@ -12,7 +12,8 @@ from ._adjoint import AbstractAdjoint, ImplicitAdjoint, implicit_solution
 from ._linesearch import LineSearchResult, line_search
 from ._lqr import backward_pass
 from ._options import Options
-from ._problem import Derivatives, Problem, derivatives, rollout, trajectory_cost, validate
+from . import _bounds
+from ._problem import Derivatives, Problem, derivatives, dynamics_curvature, rollout, trajectory_cost, validate
 from ._solution import History, Solution, Status
 
 
@@ -54,14 +55,15 @@ def _decrease_mu(mu, delta, options: Options):
 
 
 def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_ok=None,
-            fixed_iterations: bool = False) -> Solution:
+            fixed_iterations: bool = False, bounds=None) -> Solution:
     """Run iLQR from the trajectory (X, U), which need not be dynamically consistent.
 
     The starting cost is the cost of (X, U) as given (the paper's MPC uses stitched
     trajectories); every accepted iterate is a real rollout from X[0]. Traceable; call it
     inside `jax.jit`. `fixed_iterations=True` runs a `lax.scan` of `max_iterations` steps
     (finished steps pass through) instead of the `lax.while_loop`, so that reverse-mode
-    autodiff can go through the iterations (`UnrolledAdjoint`).
+    autodiff can go through the iterations (`UnrolledAdjoint`). `bounds`: ``None`` or
+    (lower, upper), each (N, m), with U already inside them (control-limited iLQR).
     """
     N, m = U.shape
     n = X.shape[-1]
@@ -95,7 +97,11 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         derivs = jax.lax.cond(
             c.stale, lambda: derivatives(problem, c.X, c.U, params), lambda: c.derivs
         )
-        bp = backward_pass(derivs, c.mu)
+        dbounds = None if bounds is None else (bounds[0] - c.U, bounds[1] - c.U)
+        second = None
+        if options.hessian == "exact":
+            second = (dynamics_curvature(problem, params, n), jnp.concatenate([c.X[:-1], c.U], axis=1))
+        bp = backward_pass(derivs, c.mu, bounds=dbounds, second_order=second, qp=options.qp)
         expected_full = -(bp.dV1 + bp.dV2)
 
         def rejected():
@@ -104,7 +110,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
 
         ls = jax.lax.cond(
             bp.ok,
-            lambda: line_search(problem, c.X, c.U, bp.K, bp.k, c.cost, bp.dV1, bp.dV2, params, options),
+            lambda: line_search(problem, c.X, c.U, bp.K, bp.k, c.cost, bp.dV1, bp.dV2, params, options, bounds),
             rejected,
         )
         accepted = bp.ok & ls.found
@@ -171,35 +177,42 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     )
 
 
-def iterate_implicit(problem: Problem, X, U, params, options: Options, *, mu=None) -> Solution:
-    """`iterate`, differentiable by `ImplicitAdjoint`'s rule in X[0] and params (the warm
-    start X[1:], U gets zero derivatives). For gradients through MPC."""
+def iterate_implicit(problem: Problem, X, U, params, options: Options, *, mu=None, bounds=None) -> Solution:
+    """`iterate`, differentiable by `ImplicitAdjoint`'s rule in X[0], params and bounds (the
+    warm start X[1:], U gets zero derivatives). For gradients through MPC."""
 
-    def primal(x0, warm, params):
-        return iterate(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu)
+    def primal(x0, warm, params, bounds):
+        return iterate(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu, bounds=bounds)
 
-    return implicit_solution(primal, problem, X[0], (X, U), params)
+    return implicit_solution(primal, problem, X[0], (X, U), params, bounds)
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "options", "fixed_iterations"))
-def _solve(problem: Problem, x0, U0, params, options: Options, fixed_iterations: bool = False) -> Solution:
+def _solve(problem: Problem, x0, U0, params, options: Options, fixed_iterations: bool = False,
+           bounds=None) -> Solution:
     inputs_ok = jnp.all(jnp.isfinite(x0)) & _all_finite(params) & jnp.all(jnp.isfinite(U0))
+    bounds_ok = _bounds.valid(bounds)
+    bounds = _bounds.safe(bounds)
     x0_safe = jnp.where(jnp.isfinite(x0), x0, 0.0)
+    U0 = _bounds.project(U0, bounds)
     X0, _ = rollout(problem, x0_safe, U0, params)
-    sol = iterate(problem, X0, U0, params, options, start_ok=inputs_ok, fixed_iterations=fixed_iterations)
+    sol = iterate(problem, X0, U0, params, options, start_ok=inputs_ok & bounds_ok,
+                  fixed_iterations=fixed_iterations, bounds=bounds)
     # A non-finite start returns finite, unchanged inputs and status NONFINITE, so that a
-    # vmapped batch survives one bad member.
+    # vmapped batch survives one bad member; invalid bounds give INVALID_BOUNDS likewise.
     bad = sol.status == Status.NONFINITE
     U0_safe = jnp.where(jnp.isfinite(U0), U0, 0.0)
+    status = jnp.where(inputs_ok & ~bounds_ok, Status.INVALID_BOUNDS, sol.status).astype(jnp.int32)
     return sol._replace(
         X=jnp.where(bad, jnp.broadcast_to(x0_safe, sol.X.shape), sol.X),
         U=jnp.where(bad, U0_safe, sol.U),
         cost=jnp.where(bad, jnp.inf, sol.cost),
+        status=status,
     )
 
 
 def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
-          adjoint: AbstractAdjoint = ImplicitAdjoint()) -> Solution:
+          adjoint: AbstractAdjoint = ImplicitAdjoint(), *, bounds=None) -> Solution:
     """Solve the optimal control problem from x0 with iLQR, starting from the inputs U0.
 
     **Arguments**
@@ -211,10 +224,16 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
     - `adjoint`: how derivatives are taken: `jilqr.ImplicitAdjoint()` (default: implicit
       differentiation of the optimality conditions; the derivative in U0 is zero) or
       `jilqr.UnrolledAdjoint()` (autodiff through `max_iterations` iterations).
+    - `bounds`: ``None`` (default) or ``(lower, upper)``: input limits
+      ``lower <= u_i <= upper``, each broadcasting to (N, m); ``-inf`` / ``inf`` leave a
+      component free. Traced (a sweep over limits compiles once). U0 is projected onto
+      them; the backward pass solves a box QP per stage (control-limited DDP) and the
+      forward pass clips. ``lower > upper`` raises `ValueError` (concrete bounds) or gives
+      status INVALID_BOUNDS (traced); NaN bounds give INVALID_BOUNDS.
 
     **Returns** a `jilqr.Solution`. Works with and without `jax.jit` and under `jax.vmap`
-    (over x0, U0 and params). Shape errors raise `ValueError` at trace time; a non-finite
-    x0, U0 or params gives ``status == Status.NONFINITE`` instead of NaNs.
+    (over x0, U0, params and bounds). Shape errors raise `ValueError` at trace time; a
+    non-finite x0, U0 or params gives ``status == Status.NONFINITE`` instead of NaNs.
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a jilqr.Problem, got {type(problem).__name__}")
@@ -223,4 +242,5 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
     if not isinstance(adjoint, AbstractAdjoint):
         raise TypeError(f"adjoint must be a jilqr.ImplicitAdjoint or UnrolledAdjoint, got {type(adjoint).__name__}")
     x0, U0 = validate(problem, x0, U0, params)
-    return adjoint.solve(_solve, problem, x0, U0, params, options)
+    bounds = _bounds.normalize(bounds, U0.shape[0], U0.shape[1], U0.dtype)
+    return adjoint.solve(_solve, problem, x0, U0, params, options, bounds)

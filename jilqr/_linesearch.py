@@ -22,20 +22,23 @@ class LineSearchResult(NamedTuple):
     found: jax.Array
 
 
-def forward_pass(problem: Problem, X, U, K, k, alpha, params, x_start=None):
+def forward_pass(problem: Problem, X, U, K, k, alpha, params, x_start=None, bounds=None):
     """Eq. 8: u^_i = u_i + alpha k_i + K_i (x^_i - x_i), x^_{i+1} = f(x^_i, u^_i).
 
-    The rollout starts at `x_start` (default X[0], eq. 5a). Returns X^ (N+1, n),
-    U^ (N, m) and the total cost.
+    With `bounds` (lower, upper), each (N, m), u^_i is clipped to them, feedback term
+    included (control-limited DDP). The rollout starts at `x_start` (default X[0], eq. 5a).
+    Returns X^ (N+1, n), U^ (N, m) and the total cost.
     """
 
     def step(x, inputs):
-        x_bar, u_bar, K_i, k_i = inputs
+        x_bar, u_bar, K_i, k_i, b_i = inputs
         u = u_bar + alpha * k_i + jnp.sum(K_i * (x - x_bar)[None, :], axis=1)
+        if b_i is not None:
+            u = jnp.clip(u, b_i[0], b_i[1])
         return problem.dynamics(x, u, params), (x, u, problem.running_cost(x, u, params))
 
     x_first = X[0] if x_start is None else x_start
-    x_final, (X_new, U_new, running) = jax.lax.scan(step, x_first, (X[:-1], U, K, k))
+    x_final, (X_new, U_new, running) = jax.lax.scan(step, x_first, (X[:-1], U, K, k, bounds))
     cost = jnp.sum(running) + problem.final_cost(x_final, params)
     return jnp.concatenate([X_new, x_final[None]], axis=0), U_new, cost
 
@@ -50,9 +53,9 @@ def _acceptable(cost_old, costs, expected, options: Options):
     return ok
 
 
-def _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options):
-    X_all, U_all, costs = jax.vmap(forward_pass, in_axes=(None, None, None, None, None, 0, None))(
-        problem, X, U, K, k, alphas, params
+def _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds):
+    X_all, U_all, costs = jax.vmap(forward_pass, in_axes=(None, None, None, None, None, 0, None, None, None))(
+        problem, X, U, K, k, alphas, params, None, bounds
     )
     expected = -(alphas * dV1 + alphas**2 * dV2)
     ok = _acceptable(cost_old, costs, expected, options)
@@ -68,20 +71,21 @@ def _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options):
     )
 
 
-def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, options: Options):
-    """Pick the largest alpha of `options.alphas` whose step is acceptable."""
+def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, options: Options, bounds=None):
+    """Pick the largest alpha of `options.alphas` whose step is acceptable (inputs clipped
+    to `bounds` when given)."""
     dtype = X.dtype
     alphas = jnp.asarray(options.alphas, dtype)
     if options.line_search == "parallel" or len(options.alphas) == 1:
-        return _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options)
+        return _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds)
 
     # staged: the full step alone first; the parallel search over the rest only if it fails
-    X1, U1, cost1 = forward_pass(problem, X, U, K, k, alphas[0], params)
+    X1, U1, cost1 = forward_pass(problem, X, U, K, k, alphas[0], params, bounds=bounds)
     expected1 = -(alphas[0] * dV1 + alphas[0] ** 2 * dV2)
     ok1 = _acceptable(cost_old, cost1[None], expected1[None], options)[0]
     full = LineSearchResult(X1, U1, cost1, alphas[0], expected1, ok1)
     def rest():
-        r = _parallel(problem, X, U, K, k, alphas[1:], cost_old, dV1, dV2, params, options)
+        r = _parallel(problem, X, U, K, k, alphas[1:], cost_old, dV1, dV2, params, options, bounds)
         return r._replace(expected_reduction=jnp.where(r.found, r.expected_reduction, expected1))
 
     return jax.lax.cond(ok1, lambda: full, rest)

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _bounds
 from ._ilqr import iterate_implicit
 from ._linesearch import forward_pass
 from ._lqr import backward_pass
@@ -144,8 +145,12 @@ def _last_accepted_alpha(history, iterations):
 
 
 def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPCOptions,
-         plant: Callable | None = None, plant_params=None):
+         plant: Callable | None = None, plant_params=None, bounds=None):
     """One MPC step; returns (next MPCState, StepInfo, Solution). Traceable.
+
+    `bounds`: ``None`` or (lower, upper), each (N, m), the input limits of every plan (stage
+    i of each plan). The plan is optimized under them, and the applied input (noise
+    included) saturates at them, as an actuator would.
 
     Differentiable: each solve by implicit differentiation in the measured state and
     `params` (the warm start gets zero derivatives), the rest by plain autodiff.
@@ -153,9 +158,12 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
     plant = problem.dynamics if plant is None else plant
     plant_params = params if plant_params is None else plant_params
     # (a) optimize from the warm start, mu reset
-    sol = iterate_implicit(problem, state.X, state.U, params, options.solver, mu=options.solver.mu_init)
+    sol = iterate_implicit(problem, state.X, state.U, params, options.solver, mu=options.solver.mu_init,
+                           bounds=bounds)
     # (b) apply the first input, with noise, to the plant
     u = sol.U[0] + noise_std * jax.random.normal(key, sol.U[0].shape, sol.U.dtype)
+    if bounds is not None:
+        u = jnp.clip(u, bounds[0][0], bounds[1][0])
     x_next = plant(state.x, u, plant_params)
     # (c) shift the plan
     x_tail = problem.dynamics(sol.X[-1], sol.U[-1], params)
@@ -169,12 +177,15 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
     else:
         K = K_shift
         if options.feedback_gains == "fresh":
-            bp = backward_pass(derivatives(problem, X_shift, U_shift, params), 0.0)
+            db = None if bounds is None else (bounds[0] - U_shift, bounds[1] - U_shift)
+            bp = backward_pass(derivatives(problem, X_shift, U_shift, params), 0.0, bounds=db,
+                               qp=options.solver.qp)
             K = jnp.where(bp.ok, bp.K, K_shift)
         elif options.feedback_gains == "none":
             K = jnp.zeros_like(K_shift)
         zero_k = jnp.zeros_like(U_shift)
-        X_new, U_new, _ = forward_pass(problem, X_shift, U_shift, K, zero_k, 0.0, params, x_start=x_next)
+        X_new, U_new, _ = forward_pass(problem, X_shift, U_shift, K, zero_k, 0.0, params, x_start=x_next,
+                                       bounds=bounds)
         ok = jnp.all(jnp.isfinite(X_new)) & jnp.all(jnp.isfinite(U_new))
         X_fallback = X_shift.at[0].set(x_next)
         new = MPCState(
@@ -251,7 +262,8 @@ def _error(options: MPCOptions, x):
     return options.error_fn(x)
 
 
-def _loop_init(problem, x0, U_init, params, options: MPCOptions) -> LoopCarry:
+def _loop_init(problem, x0, U_init, params, options: MPCOptions, bounds=None) -> LoopCarry:
+    U_init = _bounds.project(U_init, bounds)
     N, m = U_init.shape
     S = options.steps_for(N)
     n = x0.shape[0]
@@ -273,7 +285,7 @@ def _loop_init(problem, x0, U_init, params, options: MPCOptions) -> LoopCarry:
 
 
 def _loop_advance(problem, carry: LoopCarry, stop_at, params, key, noise_std, options: MPCOptions,
-                  plant, plant_params) -> LoopCarry:
+                  plant, plant_params, bounds=None) -> LoopCarry:
     S = carry.log.u.shape[0]
 
     def cond(c):
@@ -281,7 +293,7 @@ def _loop_advance(problem, carry: LoopCarry, stop_at, params, key, noise_std, op
 
     def body(c: LoopCarry) -> LoopCarry:
         k = jax.random.fold_in(key, c.step)  # chunking-independent noise
-        state, info, _ = step(problem, c.state, params, k, noise_std, options, plant, plant_params)
+        state, info, _ = step(problem, c.state, params, k, noise_std, options, plant, plant_params, bounds)
         i = c.step
         log = c.log
         log = MPCLog(
@@ -330,16 +342,20 @@ def _as_inputs(problem, x0, U_init, noise_std, key):
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "options", "plant"))
-def _run(problem, x0, U_init, params, key, noise_std, options, plant, plant_params):
-    carry = _loop_init(problem, x0, U_init, params, options)
+def _run(problem, x0, U_init, params, key, noise_std, options, plant, plant_params, bounds=None):
+    carry = _loop_init(problem, x0, U_init, params, options, bounds)
     carry = _loop_advance(problem, carry, jnp.iinfo(jnp.int32).max, params, key, noise_std, options,
-                          plant, plant_params)
+                          plant, plant_params, bounds)
     return _loop_result(carry)
 
 
 def run(problem: Problem, x0, U_init, params=None, *, key=None, noise_std=0.0,
-        options: MPCOptions = MPCOptions(), plant: Callable | None = None, plant_params=None) -> MPCResult:
+        options: MPCOptions = MPCOptions(), plant: Callable | None = None, plant_params=None,
+        bounds=None) -> MPCResult:
     """Run the closed loop from x0 with initial plan inputs U_init (N, m).
+
+    `bounds=(lower, upper)` limits the inputs (each broadcasting to (N, m), +-inf free; see
+    `step`): every plan is optimized under them and the applied input saturates at them.
 
     Stops when ``options.error_fn(x) < options.goal_tol`` or after
     ``options.steps_for(N)`` steps. `key` seeds the input noise of std `noise_std`
@@ -348,20 +364,22 @@ def run(problem: Problem, x0, U_init, params=None, *, key=None, noise_std=0.0,
     key and noise_std.
     """
     x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
-    return _run(problem, x0, U_init, params, key, noise_std, options, plant, plant_params)
+    bounds = _bounds.normalize(bounds, U_init.shape[0], U_init.shape[1], x0.dtype)
+    return _run(problem, x0, U_init, params, key, noise_std, options, plant, plant_params, bounds)
 
 
 def run_chunked(problem: Problem, x0, U_init, params=None, *, key=None, noise_std=0.0,
                 options: MPCOptions = MPCOptions(), plant=None, plant_params=None,
-                chunk: int = 50, callback: Callable[[int, int], None] | None = None) -> MPCResult:
+                chunk: int = 50, callback: Callable[[int, int], None] | None = None, bounds=None) -> MPCResult:
     """`run` in chunks of `chunk` MPC steps, calling ``callback(steps_done, max_steps)``
     between chunks (for progress bars). The result is identical to `run`'s."""
     x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
-    carry = loop_init(problem, x0, U_init, params, options)
+    bounds = _bounds.normalize(bounds, U_init.shape[0], U_init.shape[1], x0.dtype)
+    carry = loop_init(problem, x0, U_init, params, options, bounds)
     S = options.steps_for(U_init.shape[0])
     while True:
         stop_at = jnp.asarray(min(int(carry.step) + chunk, S), jnp.int32)
-        carry = loop_advance(problem, carry, stop_at, params, key, noise_std, options, plant, plant_params)
+        carry = loop_advance(problem, carry, stop_at, params, key, noise_std, options, plant, plant_params, bounds)
         steps = int(carry.step)
         if callback is not None:
             callback(steps, S)
@@ -371,12 +389,12 @@ def run_chunked(problem: Problem, x0, U_init, params=None, *, key=None, noise_st
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "steps", "options", "plant"))
-def _rollout_fixed(problem, x0, U_init, params, steps, key, noise_std, options, plant, plant_params):
-    state = init_state(problem, x0, U_init, params)
+def _rollout_fixed(problem, x0, U_init, params, steps, key, noise_std, options, plant, plant_params, bounds=None):
+    state = init_state(problem, x0, _bounds.project(U_init, bounds), params)
 
     def body(state, i):
         state, info, _ = step(problem, state, params, jax.random.fold_in(key, i), noise_std, options,
-                              plant, plant_params)
+                              plant, plant_params, bounds)
         return state, info
 
     state, info = jax.lax.scan(body, state, jnp.arange(steps, dtype=jnp.int32))
@@ -391,7 +409,7 @@ def _rollout_fixed(problem, x0, U_init, params, steps, key, noise_std, options, 
 
 def rollout_fixed(problem: Problem, x0, U_init, params=None, *, steps: int, key=None, noise_std=0.0,
                   options: MPCOptions = MPCOptions(), plant: Callable | None = None,
-                  plant_params=None) -> MPCResult:
+                  plant_params=None, bounds=None) -> MPCResult:
     """Exactly `steps` closed-loop MPC steps as a `lax.scan`, for gradients.
 
     Same arguments as `run`, except that the loop neither stops at the goal nor reads
@@ -402,4 +420,6 @@ def rollout_fixed(problem: Problem, x0, U_init, params=None, *, steps: int, key=
     exact: use a tight ``options.solver.tol`` where the gradient matters.
     """
     x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
-    return _rollout_fixed(problem, x0, U_init, params, int(steps), key, noise_std, options, plant, plant_params)
+    bounds = _bounds.normalize(bounds, U_init.shape[0], U_init.shape[1], x0.dtype)
+    return _rollout_fixed(problem, x0, U_init, params, int(steps), key, noise_std, options, plant, plant_params,
+                          bounds)

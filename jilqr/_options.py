@@ -6,6 +6,8 @@ import dataclasses
 
 import numpy as np
 
+from ._boxqp import BoxQPOptions
+
 _TASSA_ALPHAS = tuple(float(a) for a in 10.0 ** np.linspace(0.0, -3.0, 11))
 
 
@@ -29,6 +31,10 @@ class Options:
     - `line_search`: ``"parallel"`` evaluates every alpha at once with `vmap`;
       ``"staged"`` tries alpha = 1 first and runs the parallel search over the remaining
       alphas only when the full step is rejected. Both accept the same alpha.
+    - `hessian`: ``"gauss-newton"`` (default: second derivatives of the dynamics dropped,
+      as in the paper, trajax and Crocoddyl) or ``"exact"`` (DDP: adds V'_x . f_zz to Q_xx,
+      Q_uu and Q_ux, computed as the Hessian in z of the scalar V'_x^T f(x, u)).
+    - `qp`: `BoxQPOptions` of the projected-Newton box QP used with input bounds and m > 1.
     """
 
     max_iterations: int = 200
@@ -41,6 +47,8 @@ class Options:
     z_min: float = 0.0
     accept_tol: float | None = None
     line_search: str = "parallel"
+    hessian: str = "gauss-newton"
+    qp: BoxQPOptions = BoxQPOptions()
 
     def __post_init__(self):
         object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
@@ -52,6 +60,10 @@ class Options:
             raise ValueError("alphas must be sorted from largest to smallest")
         if self.line_search not in ("parallel", "staged"):
             raise ValueError(f"line_search must be 'parallel' or 'staged', got {self.line_search!r}")
+        if self.hessian not in ("gauss-newton", "exact"):
+            raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
+        if not isinstance(self.qp, BoxQPOptions):
+            raise TypeError(f"qp must be a jilqr.BoxQPOptions, got {type(self.qp).__name__}")
         if self.delta_0 <= 1:
             raise ValueError(f"delta_0 must be > 1, got {self.delta_0}")
 

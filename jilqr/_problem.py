@@ -158,3 +158,14 @@ def derivatives(problem: Problem, X, U, params) -> Derivatives:
     l_z, l_zz = jax.vmap(_grad_and_hessian(l_of_z))(Z)
     lf_x, lf_xx = _grad_and_hessian(lambda x: problem.final_cost(x, params))(X[-1])
     return Derivatives(f_z=f_z, l_z=l_z, l_zz=l_zz, lf_x=lf_x, lf_xx=lf_xx)
+
+
+def dynamics_curvature(problem: Problem, params, n: int):
+    """``(V_x, z) -> d^2/dz^2 [V_x^T f(z)]``: the second-order term of exact DDP, the
+    dynamics Hessians contracted with the next stage's value gradient, without forming the
+    (n, n+m, n+m) tensor."""
+
+    def term(V_x, z):
+        return jax.hessian(lambda z: jnp.sum(V_x * problem.dynamics(z[:n], z[n:], params)))(z)
+
+    return term

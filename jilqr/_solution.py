@@ -16,6 +16,7 @@ class Status(enum.IntEnum):
     MAX_ITERATIONS = 1
     REGULARIZATION_LIMIT = 2
     NONFINITE = 3
+    INVALID_BOUNDS = 4
 
     @classmethod
     def name_of(cls, code) -> str:

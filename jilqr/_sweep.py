@@ -31,7 +31,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from . import _mpc
+from . import _bounds, _mpc
 from ._mpc import MPCOptions, MPCResult
 
 AXIS = "tasks"
@@ -95,28 +95,29 @@ def seed_stats(result: MPCResult) -> SeedStats:
     )
 
 
-def _batch_stats(problem, x0, U_table, params, plant_params, seeds, noise_stds, init_index,
+def _batch_stats(problem, x0, U_table, params, plant_params, bounds, seeds, noise_stds, init_index,
                  options, plant):
     def one(seed, noise_std, i):
         result = _mpc.run(problem, x0, U_table[i], params, key=jax.random.PRNGKey(seed),
-                          noise_std=noise_std, options=options, plant=plant, plant_params=plant_params)
+                          noise_std=noise_std, options=options, plant=plant, plant_params=plant_params,
+                          bounds=bounds)
         return seed_stats(result)
 
     return jax.vmap(one)(seeds, noise_stds, init_index)
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "options", "plant", "mesh"))
-def _run_batch(problem, x0, U_table, params, plant_params, seeds, noise_stds, init_index, options,
+def _run_batch(problem, x0, U_table, params, plant_params, bounds, seeds, noise_stds, init_index, options,
                plant, mesh):
     f = functools.partial(_batch_stats, problem, options=options, plant=plant)
     if mesh is None:
-        return f(x0, U_table, params, plant_params, seeds, noise_stds, init_index)
+        return f(x0, U_table, params, plant_params, bounds, seeds, noise_stds, init_index)
     # Each device loops over its own slice: no collective inside the while loops.
     sharded = jax.shard_map(
-        f, mesh=mesh, in_specs=(P(), P(), P(), P(), P(AXIS), P(AXIS), P(AXIS)), out_specs=P(AXIS),
+        f, mesh=mesh, in_specs=(P(), P(), P(), P(), P(), P(AXIS), P(AXIS), P(AXIS)), out_specs=P(AXIS),
         check_vma=False,
     )
-    return sharded(x0, U_table, params, plant_params, seeds, noise_stds, init_index)
+    return sharded(x0, U_table, params, plant_params, bounds, seeds, noise_stds, init_index)
 
 
 def _to_global(tree, sharding):
@@ -279,12 +280,13 @@ def _mesh(devices):
 
 
 def run_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *,
-              options: MPCOptions, plant=None, plant_params=None, devices=None) -> SeedStats:
+              options: MPCOptions, plant=None, plant_params=None, devices=None, bounds=None) -> SeedStats:
     """One batch: `SeedStats` (numpy, leading axis B) of B closed loops, seed ``seeds[b]``
     with noise std ``noise_stds[b]`` from the initial inputs ``U_table[init_index[b]]``.
 
     `U_table`: (I, N, m) initial input sequences. `devices` (default: all) > 1 shards the
-    batch over a 1-D mesh; the batch is padded to a multiple of their number.
+    batch over a 1-D mesh; the batch is padded to a multiple of their number. `bounds`:
+    input limits, as `jilqr.mpc.run`.
     """
     mesh = _mesh(devices)
     B = len(seeds)
@@ -294,7 +296,9 @@ def run_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *,
     seeds = np.asarray(seeds)[take]
     noise_stds = np.asarray(noise_stds, x0.dtype)[take]
     init_index = np.asarray(init_index, np.int32)[take]
-    args = (x0, U_table, params, plant_params)
+    U_table = jnp.asarray(U_table, x0.dtype)
+    bounds = _bounds.normalize(bounds, U_table.shape[1], U_table.shape[2], x0.dtype)
+    args = (x0, U_table, params, plant_params, bounds)
     batched = (seeds, noise_stds, init_index)
     if mesh is not None:
         args = _to_global(args, NamedSharding(mesh, P()))
@@ -306,12 +310,13 @@ def run_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *,
 def sweep(problem, x0, params=None, *, seeds: Sequence[int], noise_stds: Sequence[float] = (0.0,),
           inits: Sequence = ("zero",), horizon: int | None = None, m: int = 1,
           options: MPCOptions = MPCOptions(), batch: int = 64, devices=None,
-          plant: Callable | None = None, plant_params=None,
+          plant: Callable | None = None, plant_params=None, bounds=None,
           load_batch: Callable[[int], SeedStats | None] | None = None,
           on_batch: Callable[[int, SweepPlan, SeedStats], None] | None = None) -> SweepResult:
     """Closed-loop MPC for every (noise std, initial guess, seed), vmapped in batches.
 
-    - `problem`, `x0` (n,), `params`, `options`, `plant`, `plant_params`: as `jilqr.mpc.run`.
+    - `problem`, `x0` (n,), `params`, `options`, `plant`, `plant_params`, `bounds`: as
+      `jilqr.mpc.run`.
     - `seeds`: S distinct ints; seed s uses ``jax.random.PRNGKey(s)``.
     - `noise_stds`: K input-noise stds.
     - `inits`: I initial guesses: ``"zero"``, ``"sine"``, ``"square"`` (these need
@@ -334,7 +339,8 @@ def sweep(problem, x0, params=None, *, seeds: Sequence[int], noise_stds: Sequenc
         stats = load_batch(b) if load_batch is not None else None
         if stats is None:
             stats = run_batch(problem, x0, U_table, params, seed_array[s], noise_array[k], i,
-                              options=options, plant=plant, plant_params=plant_params, devices=devices)
+                              options=options, plant=plant, plant_params=plant_params, devices=devices,
+                              bounds=bounds)
             computed.append(b)
             if on_batch is not None:
                 on_batch(b, plan, stats)
@@ -348,10 +354,11 @@ def sweep(problem, x0, params=None, *, seeds: Sequence[int], noise_stds: Sequenc
 
 def single_run(problem, x0, params=None, *, seed: int = 0, noise_std: float = 0.0, init="zero",
                horizon: int | None = None, m: int = 1, options: MPCOptions = MPCOptions(),
-               plant=None, plant_params=None) -> MPCResult:
+               plant=None, plant_params=None, bounds=None) -> MPCResult:
     """One seed of a sweep with its full `MPCResult` (logs included), for figures:
     the same closed loop as the sweep's task (seed, noise_std, init)."""
     x0 = jnp.asarray(x0)
     _, U_table = _init_table([init], horizon, m, x0.dtype)
     return _mpc.run(problem, x0, U_table[0], params, key=jax.random.PRNGKey(seed),
-                    noise_std=noise_std, options=options, plant=plant, plant_params=plant_params)
+                    noise_std=noise_std, options=options, plant=plant, plant_params=plant_params,
+                    bounds=bounds)

@@ -158,7 +158,7 @@ def describe_options(options) -> dict:
 
 
 def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds, inits, horizon,
-                 options, batch: int, devices=None, progress: bool = True, after_batch=None):
+                 options, batch: int, devices=None, progress: bool = True, after_batch=None, bounds=None):
     """Run (or resume) a sweep into `out`: `args` (plain JSON values) go into the manifest
     beside the plan; finished batches are loaded, the others computed and saved one by
     one. `after_batch(b)` is called after each saved batch. Returns the `SweepResult`."""
@@ -230,7 +230,7 @@ def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds
     try:
         result = sweep(problem, x0, params, seeds=plan.seeds, noise_stds=plan.noise_stds, inits=inits,
                        horizon=horizon, options=options, batch=plan.batch, devices=devices,
-                       load_batch=load, on_batch=on_batch)
+                       load_batch=load, on_batch=on_batch, bounds=bounds)
     finally:
         bar.close()
     return result
@@ -305,13 +305,14 @@ def _save_figures(out, figs):
         plt.close(fig)
 
 
-def write_seed_figures(out, problem, x0, params, *, seed, noise_std, init, horizon, options, dt) -> dict:
+def write_seed_figures(out, problem, x0, params, *, seed, noise_std, init, horizon, options, dt,
+                       bounds=None) -> dict:
     """The paper's Figures 5 and 6 for one seed: the noisy closed loop (states and input)
     and its difference to the noiseless one."""
     from . import plot
     from ._sweep import single_run
 
-    kw = dict(init=init, horizon=horizon, options=options)
+    kw = dict(init=init, horizon=horizon, options=options, bounds=bounds)
     noisy = single_run(problem, x0, params, seed=seed, noise_std=noise_std, **kw)
     clean = single_run(problem, x0, params, seed=seed, noise_std=0.0, **kw)
     X, U, X0, U0 = noisy.X, noisy.U, clean.X, clean.U
@@ -349,7 +350,7 @@ def _result_args(args) -> dict:
         "noise_std": _floats(args.noise_std), "init": _inits(args.init), "batch": args.batch,
         "horizon": args.horizon, "max_steps": args.max_steps, "float32": args.float32,
         "warm_start": args.warm_start, "feedback_gains": args.feedback_gains,
-        "line_search": args.line_search, "cost": args.cost,
+        "line_search": args.line_search, "cost": args.cost, "u_max": args.u_max,
     }
 
 
@@ -380,6 +381,7 @@ def _cmd_sweep(args):
         feedback_gains=args.feedback_gains or options.feedback_gains,
         solver=options.solver.replace(line_search=args.line_search or options.solver.line_search))
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    bounds = None if args.u_max is None else (-args.u_max, args.u_max)
     noise_stds = result_args["noise_std"]
     inits = result_args["init"]
     n_dev = len(jax.devices())
@@ -406,7 +408,7 @@ def _cmd_sweep(args):
     try:
         result = sweep_to_dir(args.out, result_args, problem, x0, params, seeds=seeds, noise_stds=noise_stds,
                               inits=inits, horizon=args.horizon, options=options, batch=args.batch,
-                              progress=not args.quiet, after_batch=after_batch)
+                              progress=not args.quiet, after_batch=after_batch, bounds=bounds)
     except SweepDirError as e:
         print(f"jilqr sweep: error: {e}", file=sys.stderr)
         return 2
@@ -427,7 +429,8 @@ def _cmd_sweep(args):
             fig_noise = 0.2 if 0.2 in noise_stds else max(noise_stds)
         extra["figure_run"] = write_seed_figures(
             args.out, problem, x0, params, seed=seeds[0] if args.figure_seed is None else args.figure_seed,
-            noise_std=fig_noise, init=inits[0], horizon=args.horizon, options=options, dt=float(params.model.dt))
+            noise_std=fig_noise, init=inits[0], horizon=args.horizon, options=options, dt=float(params.model.dt),
+            bounds=bounds)
     _, md = write_report(args.out, result, result_args, extra)
     print(md)
     print(f"computed {len(result.computed)} of {-(-result.stats.steps.size // args.batch)} batches in {wall:.1f} s; "
@@ -454,6 +457,7 @@ def register(sub):
     sp.add_argument("--line-search", choices=("staged", "parallel"), default=None,
                     help="line search of each step's iLQR (default: MPCOptions' default)")
     sp.add_argument("--cost", choices=("smooth-abs", "quadratic"), default="smooth-abs")
+    sp.add_argument("--u-max", type=float, default=None, help="input limit |u| <= U_MAX (default: unlimited)")
     sp.add_argument("--out", required=True, help="output directory (resumable)")
     sp.add_argument("--figure-seed", type=int, default=None, help="seed of Figures 5 and 6 (default: the first)")
     sp.add_argument("--figure-noise", type=float, default=None,

@@ -59,7 +59,9 @@ def _cmd_swingup(args):
     problem = acrobot.problem(args.cost)
     U0 = jilqr.mpc.initial_guess(args.init, args.horizon, 1, dtype)
     x0 = acrobot.x0(dtype)
-    options = jilqr.MPCOptions(warm_start=args.warm_start, error_fn=acrobot.position_error)
+    options = jilqr.MPCOptions(warm_start=args.warm_start, error_fn=acrobot.position_error,
+                               max_steps=args.max_steps)
+    bounds = None if args.u_max is None else (-args.u_max, args.u_max)
     key = jax.random.PRNGKey(args.seed)
     noise = jnp.asarray(args.noise_std, dtype)
     S = options.steps_for(args.horizon)
@@ -67,15 +69,19 @@ def _cmd_swingup(args):
     # Compile both jitted pieces first (advance with stop_at = 0 runs no step), so that
     # wall_s excludes compilation.
     t = time.perf_counter()
-    carry = jilqr.mpc.loop_init(problem, x0, U0, p, options)
-    jilqr.mpc.loop_advance(problem, carry, jnp.asarray(0, jnp.int32), p, key, noise, options, None, None).step.block_until_ready()
+    from jilqr._bounds import normalize
+
+    nb = normalize(bounds, args.horizon, 1, dtype)
+    carry = jilqr.mpc.loop_init(problem, x0, U0, p, options, nb)
+    jilqr.mpc.loop_advance(problem, carry, jnp.asarray(0, jnp.int32), p, key, noise, options, None, None,
+                           nb).step.block_until_ready()
     compile_s = time.perf_counter() - t
 
     bar = ProgressBar("swing-up", enabled=not args.quiet)
     t = time.perf_counter()
     result = jilqr.mpc.run_chunked(
         problem, x0, U0, p, key=key, noise_std=noise, options=options, chunk=args.chunk,
-        callback=lambda done, total: bar.update(done, total),
+        callback=lambda done, total: bar.update(done, total), bounds=bounds,
     )
     result.steps.block_until_ready()
     wall_s = time.perf_counter() - t
@@ -90,7 +96,9 @@ def _cmd_swingup(args):
         "scenario": {
             "init": args.init, "cost": args.cost, "noise_std": args.noise_std, "seed": args.seed,
             "warm_start": args.warm_start, "horizon": args.horizon, "dtype": jnp.dtype(dtype).name,
+            "max_steps": S,
         },
+        "u_max": args.u_max,
         "first_iterations": int(result.first_iterations),
         "mpc_steps": steps,
         "reached": bool(result.reached),
@@ -147,6 +155,8 @@ def _common(sp):
     sp.add_argument("--cost", choices=("smooth-abs", "quadratic"), default="smooth-abs")
     sp.add_argument("--horizon", type=int, default=1000, help="MPC horizon N (paper: 1000)")
     sp.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    sp.add_argument("--u-max", type=float, default=None,
+                    help="input limit: optimize under |u| <= U_MAX (default: unlimited)")
 
 
 def main(argv=None) -> int:
@@ -162,6 +172,7 @@ def main(argv=None) -> int:
     sp.add_argument("--json", default=None, help="file for the JSON summary")
     sp.add_argument("--animate", action="store_true", help="also write swingup.gif into --out")
     sp.add_argument("--chunk", type=int, default=50, help="MPC steps between progress updates")
+    sp.add_argument("--max-steps", type=int, default=None, help="cap on MPC steps (default: horizon + 500)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_swingup)
 

@@ -1,0 +1,150 @@
+"""The box-constrained QP of control-limited DDP, by projected Newton (masked, jittable).
+
+    minimize_x  1/2 x^T H x + g^T x   subject to  lower <= x <= upper
+
+(Tassa, Mansard & Todorov, ICRA 2014). Each iteration:
+
+1. the gradient at x; a component is *clamped* when it sits on a bound and the gradient
+   pushes outward;
+2. a Newton step on the free block (one Cholesky factorization of H_FF; clamped components
+   do not move);
+3. Armijo backtracking on the projected point clip(x + s d), with all step sizes
+   s = step_decrease**j evaluated at once.
+
+There are no data-dependent shapes: the free set is a mask, H_FF is H with the clamped rows
+and columns replaced by the identity, and the loop is a `lax.while_loop` with an iteration
+cap, so the QP traces once and vmaps. For m = 1 (`ScalarBoxGains`) the QP is a clamp in
+closed form.
+
+`BoxGains` and `ScalarBoxGains` are the `_riccati.GainSolver`s of the bounded backward pass:
+k is the QP solution, K is zero in the clamped rows and comes from the free block of Q~_uu
+in the others. A QP whose Hessian is not positive definite on the free block fails like a
+failed Cholesky: the iteration raises mu.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._riccati import GainSolver, StageGains, _chol_solve, chol_factor, free_block_gains, masked_matrix
+
+
+@dataclasses.dataclass(frozen=True)
+class BoxQPOptions:
+    """Numbers of the projected-Newton QP (iLQG.m's boxQP defaults, a lower iteration cap).
+
+    - `max_iterations`: cap on Newton iterations per QP (a warm-started QP in a backward
+      pass needs 1-3; iLQG.m allows 100).
+    - `min_grad`: stop when the norm of the free gradient is below this.
+    - `min_relative_improvement`: stop when an iteration improves the objective by less
+      than this, relative to its magnitude.
+    - `step_decrease`, `line_search_steps`: Armijo step sizes step_decrease**j, j < steps.
+    - `armijo`: minimum ratio of actual to predicted improvement.
+    """
+
+    max_iterations: int = 20
+    min_grad: float = 1e-8
+    min_relative_improvement: float = 1e-8
+    step_decrease: float = 0.6
+    line_search_steps: int = 25
+    armijo: float = 0.1
+
+    def __post_init__(self):
+        if self.max_iterations < 1 or self.line_search_steps < 1:
+            raise ValueError("BoxQPOptions: max_iterations and line_search_steps must be >= 1")
+        if not 0 < self.step_decrease < 1:
+            raise ValueError(f"BoxQPOptions: step_decrease must be in (0, 1), got {self.step_decrease}")
+
+
+class BoxQPResult(NamedTuple):
+    """`x` (m,) the solution, `free` (m,) bool, `ok` False when H_FF was not positive
+    definite, `iterations` the Newton iterations used."""
+
+    x: jax.Array
+    free: jax.Array
+    ok: jax.Array
+    iterations: jax.Array
+
+
+def _clamped(x, grad, lower, upper):
+    return ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
+
+
+def box_qp(H, g, lower, upper, x_init, options: BoxQPOptions = BoxQPOptions()) -> BoxQPResult:
+    """Solve the box QP from `x_init` (projected onto the box first). Traceable."""
+    dtype = H.dtype
+    H = 0.5 * (H + H.T)
+    steps = jnp.asarray(options.step_decrease, dtype) ** jnp.arange(options.line_search_steps, dtype=dtype)
+
+    def value(x):
+        return 0.5 * jnp.sum(x * jnp.sum(H * x[None, :], axis=1)) + jnp.sum(g * x)
+
+    x = jnp.clip(x_init, lower, upper)
+
+    class C(NamedTuple):
+        x: jax.Array
+        it: jax.Array
+        done: jax.Array
+        ok: jax.Array
+
+    def body(c: C) -> C:
+        grad = g + jnp.sum(H * c.x[None, :], axis=1)
+        free = ~_clamped(c.x, grad, lower, upper)
+        g_free = jnp.where(free, grad, 0.0)
+        small = jnp.sqrt(jnp.sum(g_free * g_free)) < options.min_grad
+        d, pd = _chol_solve(masked_matrix(H, free, 1.0), -g_free)
+        d = jnp.where(free, d, 0.0)
+        slope = jnp.sum(d * grad)
+        v0 = value(c.x)
+        cand = jnp.clip(c.x[None, :] + steps[:, None] * d[None, :], lower, upper)
+        vals = jax.vmap(value)(cand)
+        accept = (vals - v0) <= options.armijo * steps * slope
+        j = jnp.argmax(accept)
+        found = accept[j] & (slope < 0)
+        x_new = jnp.where(found, cand[j], c.x)
+        v_new = jnp.where(found, vals[j], v0)
+        tiny = (v0 - v_new) < options.min_relative_improvement * jnp.abs(v0)
+        stop = ~jnp.any(free) | small | ~pd | ~found | tiny
+        return C(x_new, c.it + 1, stop | (c.it + 1 >= options.max_iterations), c.ok & pd)
+
+    c = jax.lax.while_loop(lambda c: ~c.done, body, C(x, jnp.asarray(0, jnp.int32), jnp.array(False), jnp.array(True)))
+    grad = g + jnp.sum(H * c.x[None, :], axis=1)
+    free = ~_clamped(c.x, grad, lower, upper)
+    return BoxQPResult(c.x, free, c.ok, c.it)
+
+
+class BoxGains(GainSolver):
+    """Bounded gains for m > 1: k from `box_qp` on lower - u <= du <= upper - u, warm-started
+    from the k of the next stage; K from the free block. Per-stage inputs: (dlower, dupper)."""
+
+    def __init__(self, options: BoxQPOptions = BoxQPOptions()):
+        self.options = options
+
+    def init_carry(self, m, dtype):
+        return jnp.zeros((m,), dtype)
+
+    def __call__(self, Q_uu, Q_u, Q_ux, xs, carry):
+        dlower, dupper = xs
+        qp = box_qp(Q_uu, Q_u, dlower, dupper, carry, self.options)
+        _, K, ok = free_block_gains(Q_uu, Q_u, Q_ux, qp.free, qp.x, chol_factor)
+        ok = ok & qp.ok
+        return StageGains(k=qp.x, K=K, ok=ok, aux=qp.free, carry=jnp.where(ok, qp.x, 0.0))
+
+
+class ScalarBoxGains(GainSolver):
+    """m = 1 bounded: the QP's solution in closed form, k = clip(-Q_u / Q~_uu), K = 0 when
+    the bound is active."""
+
+    def __call__(self, Q_uu, Q_u, Q_ux, xs, carry):
+        dlower, dupper = xs
+        q = Q_uu[0, 0]
+        ok = q > 0
+        inv = 1.0 / jnp.where(ok, q, 1.0)
+        k = jnp.clip(-Q_u * inv, dlower, dupper)
+        free = ~_clamped(k, Q_u + q * k, dlower, dupper)
+        K = jnp.where(free[:, None], -Q_ux * inv, 0.0)
+        return StageGains(k=k, K=K, ok=ok, aux=free)
