@@ -7,7 +7,12 @@ from ._adjoint import Optimality as Optimality
 from ._adjoint import UnrolledAdjoint as UnrolledAdjoint
 from ._adjoint import optimality as optimality
 from ._adjoint import solution_tangent as solution_tangent
+from ._boxqp import BoxQPOptions as BoxQPOptions
+from ._boxqp import BoxQPResult as BoxQPResult
+from ._boxqp import box_qp as box_qp
 from ._ilqr import solve as solve
+from ._lqr import BackwardPass as BackwardPass
+from ._lqr import backward_pass as backward_pass
 from ._options import Options as Options
 from ._problem import Problem as Problem
 from ._problem import derivatives as derivatives

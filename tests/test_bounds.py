@@ -361,12 +361,16 @@ def test_exact_hessian_backward_pass_at_a_stationary_point():
     N = 30
     sol = jilqr.solve(PENDULUM, jnp.asarray([0.3, 0.0]), jnp.zeros((N, 1)), p, TIGHT)
     assert int(sol.status) == 0
-    d = jilqr.derivatives(PENDULUM, sol.X, sol.U, p)
-    second = (dynamics_curvature(PENDULUM, p, 2), jnp.concatenate([sol.X[:-1], sol.U], axis=1))
-    exact = backward_pass(d, 0.0, second_order=second)
-    exact_general = backward_pass(d, 0.0, second_order=second, general=True)
-    gn = backward_pass(d, 0.0)
-    fac = kkt_factor(PENDULUM, sol.X, sol.U, p)
+
+    @functools.partial(jax.jit, static_argnames="general")
+    def passes(X, U, general):
+        d = jilqr.derivatives(PENDULUM, X, U, p)
+        second = (dynamics_curvature(PENDULUM, p, 2), jnp.concatenate([X[:-1], U], axis=1))
+        return (backward_pass(d, 0.0, second_order=second, general=general, unroll=1),
+                backward_pass(d, 0.0, unroll=1), kkt_factor(PENDULUM, X, U, p))
+
+    exact, gn, fac = passes(sol.X, sol.U, False)
+    exact_general = passes(sol.X, sol.U, True)[0]
     # Gauss-Newton converges linearly: k is small but not zero, and K differs by O(k)
     assert np.max(np.abs(np.asarray(exact.k))) < 1e-5
     np.testing.assert_allclose(np.asarray(exact.K), np.asarray(fac.K), rtol=1e-5, atol=1e-6)
@@ -376,7 +380,7 @@ def test_exact_hessian_backward_pass_at_a_stationary_point():
 
 def test_exact_hessian_converges_to_the_same_solution():
     p = pendulum_params()
-    N = 60
+    N = 30
     a = jilqr.solve(PENDULUM, jnp.zeros(2), jnp.zeros((N, 1)), p, TIGHT.replace(max_iterations=300))
     b = jilqr.solve(PENDULUM, jnp.zeros(2), jnp.zeros((N, 1)), p, TIGHT.replace(max_iterations=300, hessian="exact"))
     assert int(a.status) == 0 and int(b.status) == 0
@@ -388,13 +392,18 @@ def test_unrolled_adjoint_with_bounds_and_several_inputs_is_not_supported():
         jilqr.solve(TWO, jnp.zeros(4), jnp.zeros((5, 2)), None, bounds=(-1.0, 1.0), adjoint=jilqr.UnrolledAdjoint())
 
 
-def test_unrolled_adjoint_with_bounds_m1_matches_implicit(pendulum_bounded):
-    p, x0, _, sol = pendulum_bounded
-    opts = jilqr.Options(tol=1e-12, max_iterations=300)
+def test_unrolled_adjoint_with_bounds_m1_matches_implicit():
+    p = pendulum_params()
+    N = 20
+    opts = jilqr.Options(tol=1e-12, max_iterations=40)
 
     def cost(x0, adjoint):
-        return jilqr.solve(PENDULUM, x0, jnp.zeros((N_PEND, 1)), p, opts, adjoint=adjoint, bounds=(-U_MAX, U_MAX)).cost
+        return jilqr.solve(PENDULUM, x0, jnp.zeros((N, 1)), p, opts, adjoint=adjoint, bounds=(-1.0, 1.0)).cost
 
+    x0 = jnp.asarray([0.2, 0.0])
+    sol = jilqr.solve(PENDULUM, x0, jnp.zeros((N, 1)), p, opts, bounds=(-1.0, 1.0))
+    assert int(sol.status) == 0 and int(sol.iterations) < 30
+    assert np.sum(np.abs(np.asarray(sol.U)) == 1.0) >= 3
     g_imp = jax.grad(cost)(x0, jilqr.ImplicitAdjoint())
     g_unr = jax.grad(cost)(x0, jilqr.UnrolledAdjoint())
     np.testing.assert_allclose(np.asarray(g_unr), np.asarray(g_imp), rtol=1e-5, atol=1e-7)
