@@ -18,6 +18,7 @@ import jax.numpy as jnp
 
 from .. import costs as _costs
 from .._problem import Problem
+from ._base import MPCSetup, System
 
 DT = 0.005
 HORIZON = 1000
@@ -205,3 +206,61 @@ def problem(cost: str = "smooth-abs") -> Problem:
     if cost == "quadratic":
         return QUADRATIC
     raise ValueError(f"cost must be 'smooth-abs' or 'quadratic', got {cost!r}")
+
+
+# ----------------------------------------------------------------------------- the shared
+# system interface (jilqr.systems.System); additive, the paper's model above is unchanged.
+
+
+def goal_error(x, params: Params) -> jax.Array:
+    """`position_error` to the goal in params: ||(wrap(q1 - q1_des), wrap(q2 - q2_des))||,
+    with ``params.cost.x_des`` as the goal (the paper's stopping measure, section 3.2)."""
+    return position_error(x, params.cost.x_des)
+
+
+def initial_inputs(N: int, params: Params) -> jax.Array:
+    """Zero torque (the paper's default guess; section 3.3.1 also tries a sine and a
+    square wave: ``jilqr.mpc.initial_guess``)."""
+    return jnp.zeros((N, 1), jnp.asarray(params.model.dt).dtype)
+
+
+def draw(ax, x, params: Params, *, alpha: float = 1.0, color=None) -> list:
+    """Both links from the pivot at the origin (x right, y up)."""
+    import numpy as np
+
+    elbow, tip = (np.asarray(v, float) for v in link_positions(jnp.asarray(x), params.model))
+    (links,) = ax.plot([0.0, elbow[0], tip[0]], [0.0, elbow[1], tip[1]], "-o", lw=2, ms=3, alpha=alpha,
+                       color="tab:blue" if color is None else color)
+    (pivot,) = ax.plot([0.0], [0.0], "ks", ms=4, alpha=alpha)
+    return [links, pivot]
+
+
+def _continuous_dynamics(x, u, params: Params) -> jax.Array:
+    return continuous_dynamics(x, u, params.model)
+
+
+def _system() -> System:
+    return System(
+        name="acrobot",
+        description="the paper's acrobot swing-up (Tassa et al. 2012, Table 1), Euler",
+        problems=(("smooth-abs", SMOOTH_ABS), ("quadratic", QUADRATIC)),
+        default_params=default_params,
+        dt=DT,
+        horizon=HORIZON,
+        x0=(0.0, 0.0, 0.0, 0.0),
+        x_goal=(float(jnp.pi), 0.0, 0.0, 0.0),
+        goal_error=goal_error,
+        goal_tol=0.01,
+        state_labels=("q1", "q2", "dq1", "dq2"),
+        input_labels=("tau2",),
+        angle_indices=(0, 1),
+        draw=draw,
+        initial_inputs=initial_inputs,
+        continuous_dynamics=_continuous_dynamics,
+        integrator="euler",
+        sources="the paper's Table 1 (I1 0.7, I2 0.3, m1 1, m2 0.5, l1 1, l2 0.5, lc1 0.4, lc2 0.5), g 9.81, dt 0.005",
+        mpc=MPCSetup(horizon=HORIZON, max_steps=HORIZON + 500, noise_std=0.0),
+    )
+
+
+SYSTEM = _system()

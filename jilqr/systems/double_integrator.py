@@ -1,0 +1,163 @@
+"""A double integrator brought to rest at the goal: a linear-quadratic problem with an
+exact answer (`exact_solution`).
+
+State x = (p, v), input u = (a,), an acceleration. The continuous model ``(v, a)`` is
+discretized exactly for an input held over the step (zero-order hold):
+
+    p_next = p + dt v + dt^2 / 2 a,    v_next = v + dt a.
+
+Costs, with e = x - x_des: ``running = 1/2 e^T diag(Q) e + 1/2 R a^2``,
+``final = 1/2 e^T diag(Q_final) e``. The numbers are ours (a textbook LQ problem, no
+external source): dt = 0.1, N = 50, x0 = (1, 0), goal (0, 0), Q = (1, 0.1), R = 0.1,
+Q_final = (100, 100).
+
+Because dynamics are linear and costs quadratic, iLQR converges in one step to the
+unique optimum, which `exact_solution` computes independently by one dense solve of the
+KKT system of the equality-constrained quadratic program.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .._problem import Problem
+from ._base import System, as_dtype, style, zero_inputs
+
+DT = 0.1
+HORIZON = 50
+X0 = (1.0, 0.0)
+X_GOAL = (0.0, 0.0)
+
+
+class DoubleIntegratorParams(NamedTuple):
+    dt: jax.Array
+
+
+class CostParams(NamedTuple):
+    Q: jax.Array  # (2,) diagonal
+    R: jax.Array  # scalar
+    Q_final: jax.Array  # (2,) diagonal
+    x_des: jax.Array
+
+
+class Params(NamedTuple):
+    model: DoubleIntegratorParams
+    cost: CostParams
+
+
+def default_params(dtype=None) -> Params:
+    dtype = as_dtype(dtype)
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return Params(
+        DoubleIntegratorParams(dt=f(DT)),
+        CostParams(Q=f([1.0, 0.1]), R=f(0.1), Q_final=f([100.0, 100.0]), x_des=f(X_GOAL)),
+    )
+
+
+def matrices(params: Params):
+    """(A (2, 2), B (2, 1)) of the zero-order-hold discretization."""
+    dt = params.model.dt
+    one, zero = jnp.ones_like(dt), jnp.zeros_like(dt)
+    A = jnp.stack([jnp.stack([one, dt]), jnp.stack([zero, one])])
+    B = jnp.stack([0.5 * dt**2, dt])[:, None]
+    return A, B
+
+
+def continuous_dynamics(x, u, params: Params) -> jax.Array:
+    return jnp.stack([x[1], u[0]])
+
+
+def dynamics(x, u, params: Params) -> jax.Array:
+    A, B = matrices(params)
+    return A @ x + B @ u
+
+
+def running_cost(x, u, params: Params):
+    c = params.cost
+    e = x - c.x_des
+    return 0.5 * jnp.sum(c.Q * e * e) + 0.5 * c.R * jnp.sum(u * u)
+
+
+def final_cost(x, params: Params):
+    c = params.cost
+    e = x - c.x_des
+    return 0.5 * jnp.sum(c.Q_final * e * e)
+
+
+def exact_solution(x0, N: int, params: Params):
+    """The optimum of the LQ problem from x0 over N steps, by one dense KKT solve.
+
+    The unknowns are z = (x_0, ..., x_N, u_0, ..., u_{N-1}); the constraints are
+    x_0 = x0 and x_{k+1} = A x_k + B u_k; the cost is 1/2 z^T H z + h^T z (+ const).
+    The KKT system ``[[H, C^T], [C, 0]] [z; lam] = [-h; d]`` has (N+1) n + N m + (N+1) n
+    unknowns: use it for small N (it is O(N^3)).
+
+    Returns (X (N+1, 2), U (N, 1), cost). Traceable and differentiable.
+    """
+    A, B = matrices(params)
+    c = params.cost
+    n, m = B.shape
+    dtype = A.dtype
+    x0 = jnp.asarray(x0, dtype)
+    nx, nu = (N + 1) * n, N * m
+    q_diag = jnp.concatenate([jnp.tile(c.Q, N), c.Q_final])
+    H = jnp.diag(jnp.concatenate([q_diag, jnp.full(nu, c.R, dtype)]))
+    h = jnp.concatenate([-q_diag * jnp.tile(c.x_des, N + 1), jnp.zeros(nu, dtype)])
+    # Rows 0..n-1: x_0 = x0; rows n(k+1)..: x_{k+1} - A x_k - B u_k = 0.
+    C = jnp.zeros((nx, nx + nu), dtype)
+    C = C.at[:n, :n].set(jnp.eye(n, dtype=dtype))
+    for k in range(N):
+        r = slice(n * (k + 1), n * (k + 2))
+        C = C.at[r, n * (k + 1): n * (k + 2)].set(jnp.eye(n, dtype=dtype))
+        C = C.at[r, n * k: n * (k + 1)].set(-A)
+        C = C.at[r, nx + m * k: nx + m * (k + 1)].set(-B)
+    d = jnp.concatenate([x0, jnp.zeros(N * n, dtype)])
+    K = jnp.block([[H, C.T], [C, jnp.zeros((nx, nx), dtype)]])
+    sol = jnp.linalg.solve(K, jnp.concatenate([-h, d]))
+    X = sol[:nx].reshape(N + 1, n)
+    U = sol[nx: nx + nu].reshape(N, m)
+    running = jax.vmap(running_cost, in_axes=(0, 0, None))(X[:-1], U, params)
+    return X, U, jnp.sum(running) + final_cost(X[-1], params)
+
+
+def goal_error(x, params: Params) -> jax.Array:
+    """|x - x_des|."""
+    return jnp.linalg.norm(x - params.cost.x_des)
+
+
+def draw(ax, x, params: Params, *, alpha: float = 1.0, color=None) -> list:
+    """A block at (p, 0) on a rail, with an arrow of length v (velocity)."""
+    import numpy as np
+
+    x = np.asarray(x, float)
+    (block,) = ax.plot([x[0]], [0.0], "s", ms=12, **style(alpha, color, "tab:red"))
+    (velocity,) = ax.plot([x[0], x[0] + x[1]], [0.0, 0.0], "-", lw=1.5, **style(alpha, color, "tab:red"))
+    return [block, velocity]
+
+
+PROBLEM = Problem(dynamics, running_cost, final_cost)
+
+SYSTEM = System(
+    name="double_integrator",
+    description="double integrator to rest at the goal: LQ, exact answer by a KKT solve",
+    problems=(("quadratic", PROBLEM),),
+    default_params=default_params,
+    dt=DT,
+    horizon=HORIZON,
+    x0=X0,
+    x_goal=X_GOAL,
+    goal_error=goal_error,
+    goal_tol=0.05,
+    state_labels=("p", "v"),
+    input_labels=("a",),
+    angle_indices=(),
+    draw=draw,
+    initial_inputs=zero_inputs(1),
+    continuous_dynamics=continuous_dynamics,
+    integrator="exact",
+    sources="ours (textbook LQ): dt 0.1, N 50, Q (1, 0.1), R 0.1, Q_final (100, 100)",
+    mpc=None,
+)

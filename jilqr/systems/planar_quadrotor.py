@@ -1,0 +1,163 @@
+"""A planar quadrotor flying from one hover to another.
+
+State x = (x, y, phi, dx, dy, dphi): position (y up), roll angle phi (counter-clockwise)
+and their rates; inputs u = (u1, u2): the thrusts of the left and the right rotor, which sit
+at distance L from the centre of mass along the body axis (cos phi, sin phi) and push along
+the body normal (-sin phi, cos phi). A rigid body of mass M and inertia J:
+
+    M x_ddot = -(u1 + u2) sin(phi)
+    M y_ddot = (u1 + u2) cos(phi) - M g
+    J phi_ddot = L (u2 - u1).
+
+Numbers (docs/systems.md; /work/shared/REFERENCES.md, "Planar quadrotor with pendulum
+(trajax notebooks)"): M = 0.486, J = 0.00383, L = 0.25 (the centre-to-rotor arm; we read the
+listed 0.5 as the rotor-to-rotor span), g = 9.81, dt = 0.025, without the pendulum (n 6,
+not 8). Our choices: RK4, horizon N = 120 (3 s), x0 = (-1, -1, 0, 0, 0, 0) at rest, goal
+hover at the origin, and quadratic costs on e = x - x_des and on the thrust offset from
+hover, du = u - M g / 2:
+
+    running = 1/2 e^T diag(Q) e + 1/2 input_weight |du|^2,  final = 1/2 e^T diag(Q_final) e.
+
+The roll error is not wrapped in the cost (a flip costs 2 pi); `goal_error` wraps it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .. import integrators
+from .._problem import Problem
+from ._base import MPCSetup, System, as_dtype, style, wrapped_error
+
+DT = 0.025
+HORIZON = 120
+X0 = (-1.0, -1.0, 0.0, 0.0, 0.0, 0.0)
+X_GOAL = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+ANGLES = (2,)
+
+
+class QuadrotorParams(NamedTuple):
+    M: jax.Array  # mass
+    J: jax.Array  # inertia about the centre of mass
+    L: jax.Array  # centre of mass to each rotor
+    g: jax.Array
+    dt: jax.Array
+
+
+class CostParams(NamedTuple):
+    Q: jax.Array  # (6,) diagonal running state weights
+    input_weight: jax.Array
+    Q_final: jax.Array  # (6,) diagonal final state weights
+    x_des: jax.Array
+
+
+class Params(NamedTuple):
+    model: QuadrotorParams
+    cost: CostParams
+
+
+def default_params(dtype=None) -> Params:
+    dtype = as_dtype(dtype)
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return Params(
+        QuadrotorParams(M=f(0.486), J=f(0.00383), L=f(0.25), g=f(9.81), dt=f(DT)),
+        CostParams(
+            Q=f([1.0, 1.0, 1.0, 0.1, 0.1, 0.1]),
+            input_weight=f(1.0),
+            Q_final=f([100.0, 100.0, 100.0, 10.0, 10.0, 10.0]),
+            x_des=f(X_GOAL),
+        ),
+    )
+
+
+def hover_thrust(params: Params) -> jax.Array:
+    """M g / 2, the thrust of each rotor in hover."""
+    return 0.5 * params.model.M * params.model.g
+
+
+def continuous_dynamics(x, u, params: Params) -> jax.Array:
+    p = params.model
+    phi = x[2]
+    total = u[0] + u[1]
+    ddx = -total * jnp.sin(phi) / p.M
+    ddy = total * jnp.cos(phi) / p.M - p.g
+    ddphi = p.L * (u[1] - u[0]) / p.J
+    return jnp.concatenate([x[3:], jnp.stack([ddx, ddy, ddphi])])
+
+
+dynamics = integrators.rk4(continuous_dynamics, lambda params: params.model.dt)
+
+
+def energy(x, params: Params) -> jax.Array:
+    """Kinetic plus potential energy (zero at y = 0)."""
+    p = params.model
+    return 0.5 * p.M * (x[3] ** 2 + x[4] ** 2) + 0.5 * p.J * x[5] ** 2 + p.M * p.g * x[1]
+
+
+def running_cost(x, u, params: Params):
+    c = params.cost
+    e = x - c.x_des
+    du = u - hover_thrust(params)
+    return 0.5 * jnp.sum(c.Q * e * e) + 0.5 * c.input_weight * jnp.sum(du * du)
+
+
+def final_cost(x, params: Params):
+    c = params.cost
+    e = x - c.x_des
+    return 0.5 * jnp.sum(c.Q_final * e * e)
+
+
+def goal_error(x, params: Params) -> jax.Array:
+    """|x - x_des| with the roll angle wrapped."""
+    return jnp.linalg.norm(wrapped_error(x, params.cost.x_des, ANGLES))
+
+
+def initial_inputs(N: int, params: Params) -> jax.Array:
+    """Hover thrust on both rotors."""
+    return jnp.full((N, 2), hover_thrust(params))
+
+
+def draw(ax, x, params: Params, *, alpha: float = 1.0, color=None) -> list:
+    """The frame (rotor to rotor) and two short thrust-direction ticks."""
+    import numpy as np
+
+    x = np.asarray(x, float)
+    L = float(params.model.L)
+    axis = np.array([np.cos(x[2]), np.sin(x[2])])
+    up = np.array([-np.sin(x[2]), np.cos(x[2])])
+    left, right = x[:2] - L * axis, x[:2] + L * axis
+    (frame,) = ax.plot([left[0], right[0]], [left[1], right[1]], "-", lw=3, **style(alpha, color, "tab:purple"))
+    artists = [frame]
+    for r in (left, right):
+        top = r + 0.3 * L * up
+        (tick,) = ax.plot([r[0], top[0]], [r[1], top[1]], "-", lw=1.5, **style(alpha, color, "tab:purple"))
+        artists.append(tick)
+    return artists
+
+
+PROBLEM = Problem(dynamics, running_cost, final_cost)
+
+SYSTEM = System(
+    name="planar_quadrotor",
+    description="planar quadrotor, hover to hover (trajax notebook numbers), RK4",
+    problems=(("quadratic", PROBLEM),),
+    default_params=default_params,
+    dt=DT,
+    horizon=HORIZON,
+    x0=X0,
+    x_goal=X_GOAL,
+    goal_error=goal_error,
+    goal_tol=0.05,
+    state_labels=("x", "y", "phi", "dx", "dy", "dphi"),
+    input_labels=("u1", "u2"),
+    angle_indices=ANGLES,
+    draw=draw,
+    initial_inputs=initial_inputs,
+    continuous_dynamics=continuous_dynamics,
+    integrator="rk4",
+    sources="trajax planar-quadrotor notebook: M 0.486, J 0.00383, L 0.25, dt 0.025 (no pendulum)",
+    mpc=MPCSetup(horizon=80, max_steps=200, noise_std=0.1),
+)
