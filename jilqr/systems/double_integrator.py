@@ -106,14 +106,11 @@ def exact_solution(x0, N: int, params: Params):
     q_diag = jnp.concatenate([jnp.tile(c.Q, N), c.Q_final])
     H = jnp.diag(jnp.concatenate([q_diag, jnp.full(nu, c.R, dtype)]))
     h = jnp.concatenate([-q_diag * jnp.tile(c.x_des, N + 1), jnp.zeros(nu, dtype)])
-    # Rows 0..n-1: x_0 = x0; rows n(k+1)..: x_{k+1} - A x_k - B u_k = 0.
-    C = jnp.zeros((nx, nx + nu), dtype)
-    C = C.at[:n, :n].set(jnp.eye(n, dtype=dtype))
-    for k in range(N):
-        r = slice(n * (k + 1), n * (k + 2))
-        C = C.at[r, n * (k + 1): n * (k + 2)].set(jnp.eye(n, dtype=dtype))
-        C = C.at[r, n * k: n * (k + 1)].set(-A)
-        C = C.at[r, nx + m * k: nx + m * (k + 1)].set(-B)
+    # Row block 0: x_0 = x0; row block k + 1: x_{k+1} - A x_k - B u_k = 0.
+    C = jnp.concatenate([
+        jnp.kron(jnp.eye(N + 1, dtype=dtype), jnp.eye(n, dtype=dtype)) - jnp.kron(jnp.eye(N + 1, k=-1, dtype=dtype), A),
+        -jnp.kron(jnp.eye(N + 1, N, k=-1, dtype=dtype), B),
+    ], axis=1)
     d = jnp.concatenate([x0, jnp.zeros(N * n, dtype)])
     K = jnp.block([[H, C.T], [C, jnp.zeros((nx, nx), dtype)]])
     sol = jnp.linalg.solve(K, jnp.concatenate([-h, d]))
