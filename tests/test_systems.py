@@ -367,7 +367,8 @@ def test_unicycle_follows_the_exact_arc():
 
     u = jnp.array([v, w])
     for t in (0.0, 0.4, 2.5):
-        np.testing.assert_allclose(unicycle.continuous_dynamics(arc(t), u, p), jax.jacfwd(arc)(t), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(unicycle.continuous_dynamics(arc(t), u, p), jax.jacfwd(arc)(t),
+                                   rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(
         unicycle.dynamics(x0, u, p), x0 + 0.1 * jnp.array([v * np.cos(0.7), v * np.sin(0.7), w]), rtol=1e-14
     )
@@ -412,7 +413,8 @@ def test_double_integrator_exact_solution_matches_an_independent_dense_solve():
     X_ref, U_ref, _ = helpers.lq_kkt_solution(_helpers_lq(p), np.asarray(x0), N)
     np.testing.assert_allclose(X, X_ref, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(U, U_ref, rtol=1e-10, atol=1e-10)
-    assert float(cost) == pytest.approx(float(jilqr.trajectory_cost(double_integrator.PROBLEM, X_ref, U_ref, p)), rel=1e-12)
+    cost_ref = jilqr.trajectory_cost(double_integrator.PROBLEM, X_ref, U_ref, p)
+    assert float(cost) == pytest.approx(float(cost_ref), rel=1e-12)
 
 
 def test_double_integrator_solve_equals_the_exact_lq_solution():
@@ -482,3 +484,15 @@ def test_open_loop_solve_reaches_the_goal(name):
     assert float(s.goal_error(sol.X[-1], p)) < s.goal_tol
     if name == "pendulum":  # trajax's own acceptance test
         assert abs(float(jilqr.costs.wrap(sol.X[-1, 0] - jnp.pi))) <= 0.1 and abs(float(sol.X[-1, 1])) <= 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n in ALL if systems.get(n).mpc is not None and n != "acrobot"])
+def test_recommended_mpc_setup_reaches_the_goal_under_noise(name):
+    """The closed loop of `System.mpc` (the acrobot's is the paper's, tested elsewhere)."""
+    s = systems.get(name)
+    p = s.default_params(jnp.float64)
+    options = jilqr.MPCOptions(max_steps=s.mpc.max_steps, goal_tol=s.goal_tol, error_fn=s.error_fn(p))
+    result = jilqr.mpc.run(s.problem(), s.initial_state(jnp.float64), s.initial_inputs(s.mpc.horizon, p), p,
+                           key=jax.random.PRNGKey(0), noise_std=s.mpc.noise_std, options=options)
+    assert bool(result.reached) and int(result.steps) <= s.mpc.max_steps

@@ -242,7 +242,7 @@ def _continuous_dynamics(x, u, params: Params) -> jax.Array:
 def _system() -> System:
     return System(
         name="acrobot",
-        description="the paper's acrobot swing-up (Tassa et al. 2012, Table 1), Euler",
+        description="the paper's acrobot swing-up (section 3.1, Table 1), Euler",
         problems=(("smooth-abs", SMOOTH_ABS), ("quadratic", QUADRATIC)),
         default_params=default_params,
         dt=DT,

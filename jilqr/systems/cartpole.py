@@ -11,14 +11,16 @@ length). With m_t = m_c + m_p and J = m_p l^2 + I, the Euler-Lagrange equations 
     m_t p_ddot + m_p l cos(theta) theta_ddot - m_p l sin(theta) theta_dot^2 = u
     m_p l cos(theta) p_ddot + J theta_ddot + m_p g l sin(theta) = 0.
 
-Numbers (docs/systems.md; /work/shared/REFERENCES.md, "Cart-pole (mpc.pytorch)"):
-g = 9.8, m_c = 1.0, m_p = 0.1, l = 0.5, dt = 0.05, control penalty 1e-3. The state
-weights (0.1, 0.1, 1, 1, 0.1) on (p, dp, cos theta, sin theta, dtheta) follow mpc.pytorch's
-cart-pole goal weights; the angle enters through (cos theta, sin theta), which is smooth
-and needs no wrapping. Our choices: RK4 (one step per dt), horizon N = 60 (3 s), a final
-cost of 1000 times the state term, x0 hanging at rest, goal (0, pi, 0, 0). mpc.pytorch's
-bound |u| <= 100 is not imposed (jilqr has no input bounds yet); the swing-up uses far
-less force.
+Numbers (docs/systems.md) from mpc.pytorch, ``mpc/env_dx/cartpole.py``: g = 9.8,
+m_c = 1.0, m_p = 0.1, l = 0.5 (its ``length``, with the 4/3 rod factor in its equations),
+dt = 0.05, control penalty 1e-3, and the state weights (0.1, 0.1, 1, 1, 0.1) on the
+features (p, dp, cos theta, sin theta, dtheta); the angle enters the cost through
+(cos theta, sin theta), which is smooth and needs no wrapping. Different from mpc.pytorch:
+theta = 0 is hanging down here (upright there), RK4 instead of its explicit Euler, and
+its bound |u| <= 100 is not imposed (jilqr has no input bounds yet; the swing-up peaks
+near 50 N). Our choices: horizon N = 60 (3 s), a final cost of 1000 times the state term,
+x0 hanging at rest, goal (0, pi, 0, 0), and a 1 N sine as the initial input guess
+(`initial_inputs`: zero input from rest is a stationary point).
 """
 
 from __future__ import annotations
@@ -143,7 +145,7 @@ def draw(ax, x, params: Params, *, alpha: float = 1.0, color=None) -> list:
     x = np.asarray(x, float)
     L = 2.0 * float(params.model.l)
     w, h = 0.3 * L + 0.1, 0.15 * L + 0.05
-    cart = ax.add_patch(Rectangle((x[0] - w / 2, -h / 2), w, h, alpha=alpha, color="tab:gray" if color is None else color))
+    cart = ax.add_patch(Rectangle((x[0] - w / 2, -h / 2), w, h, **style(alpha, color, "tab:gray")))
     tip = (x[0] + L * np.sin(x[1]), -L * np.cos(x[1]))
     (pole,) = ax.plot([x[0], tip[0]], [0.0, tip[1]], "-", lw=2.5, **style(alpha, color, "tab:orange"))
     (rail,) = ax.plot([x[0] - 1.5 * w, x[0] + 1.5 * w], [0.0, 0.0], "-", lw=0.8, color="k", alpha=0.5 * alpha)

@@ -6,7 +6,7 @@ b at the pivot:
 
     m l^2 theta_ddot = u - b theta_dot - m g l sin(theta)
 
-Numbers (docs/systems.md; /work/shared/REFERENCES.md, "Pendulum (trajax tests)"):
+Numbers (docs/systems.md) from trajax, ``tests/optimizers_test.py`` (the pendulum test):
 m = l = 1, g = 9.81, RK4 with dt = 0.01, horizon T = 300, x0 = (-0.9, 0), goal (pi, 0).
 Costs on e = (wrap(theta - pi), dtheta), from trajax's ``testPendulumReadmeExample``
 (final_weight 100, stage_weight 10, action_weight 1, where the final cost is

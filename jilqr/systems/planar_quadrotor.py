@@ -9,15 +9,18 @@ the body normal (-sin phi, cos phi). A rigid body of mass M and inertia J:
     M y_ddot = (u1 + u2) cos(phi) - M g
     J phi_ddot = L (u2 - u1).
 
-Numbers (docs/systems.md; /work/shared/REFERENCES.md, "Planar quadrotor with pendulum
-(trajax notebooks)"): M = 0.486, J = 0.00383, L = 0.25 (the centre-to-rotor arm; we read the
-listed 0.5 as the rotor-to-rotor span), g = 9.81, dt = 0.025, without the pendulum (n 6,
-not 8). Our choices: RK4, horizon N = 120 (3 s), x0 = (-1, -1, 0, 0, 0, 0) at rest, goal
-hover at the origin, and quadratic costs on e = x - x_des and on the thrust offset from
-hover, du = u - M g / 2:
+Numbers (docs/systems.md) from trajax's planar quadrotor-with-pendulum notebook
+(``notebooks/l4dc/QuadPend.ipynb``): M = 0.486, J = 0.00383, g = 9.81, dt = 0.025 and
+L = 0.25 (the notebook's ``l``, centre to rotor; its ``L = 2 l`` is the pendulum's length).
+Different from the notebook: no pendulum (n 6, not 8), RK4 instead of its explicit Euler,
+and the rotor order (its first input is the right rotor, torque l (u0 - u1)). Our choices:
+horizon N = 120 (3 s), x0 = (-1, -1, 0, 0, 0, 0) at rest, goal hover at the origin,
+hover thrust as the initial guess, and quadratic costs on e = x - x_des and on the
+thrust offset from hover, du = u - M g / 2:
 
-    running = 1/2 e^T diag(Q) e + 1/2 input_weight |du|^2,  final = 1/2 e^T diag(Q_final) e.
+    running = 1/2 e^T diag(Q) e + 1/2 input_weight |du|^2,  final = 1/2 e^T diag(Q_final) e
 
+with Q = (1, 1, 1, 0.1, 0.1, 0.1), input_weight 1, Q_final = (100, 100, 100, 10, 10, 10).
 The roll error is not wrapped in the cost (a flip costs 2 pi); `goal_error` wraps it.
 """
 

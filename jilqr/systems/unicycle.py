@@ -6,7 +6,7 @@ explicit Euler (as Crocoddyl does):
 
     x_next = x + dt (v cos theta, v sin theta, omega).
 
-Numbers (docs/systems.md; /work/shared/REFERENCES.md, "Unicycle (Crocoddyl)"): dt = 0.1,
+Numbers (docs/systems.md) from Crocoddyl, ``ActionModelUnicycle`` and its benchmark: dt = 0.1,
 cost weights (10, 1) on the residual r = (10 (x - x_des), u), running cost 1/2 |r|^2
 (not scaled by dt), terminal cost 1/2 |10 (x - x_des)|^2; its benchmark uses N = 200 and
 x0 = (1, 0, 0). Crocoddyl's goal is the origin; ours is ``params.cost.x_des`` (default
@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from .. import integrators
 from .._problem import Problem
-from ._base import System, as_dtype, style, wrapped_error, zero_inputs
+from ._base import System, as_dtype, wrapped_error, zero_inputs
 
 DT = 0.1
 HORIZON = 200
@@ -115,6 +115,7 @@ SYSTEM = System(
     initial_inputs=zero_inputs(2),
     continuous_dynamics=continuous_dynamics,
     integrator="euler",
-    sources="Crocoddyl ActionModelUnicycle: dt 0.1, residual (10 x, u), terminal 1/2 |10 x|^2; benchmark N 200, x0 (1, 0, 0)",
+    sources="Crocoddyl ActionModelUnicycle: dt 0.1, residual (10 x, u), terminal 1/2 |10 x|^2; "
+            "its benchmark's N 200, x0 (1, 0, 0)",
     mpc=None,
 )
