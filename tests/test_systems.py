@@ -102,6 +102,9 @@ def test_interface_shapes_and_dtypes(name):
         assert jnp.shape(problem.final_cost(x0, p)) == ()
     assert s.problem() is s.problems[0][1] and s.dynamics is s.problem().dynamics
     assert s.continuous_dynamics(x0, U0[0], p).shape == (n,)
+    X = random_states(n, count=3)
+    assert jax.vmap(s.dynamics, in_axes=(0, None, None))(X, U0[0], p).shape == (3, n)
+    assert jax.jit(jax.vmap(s.goal_error, in_axes=(0, None)))(X, p).shape == (3,)
     if s.mpc is not None:
         assert s.mpc.horizon >= 1 and s.mpc.max_steps >= 1 and s.mpc.noise_std >= 0
 
@@ -430,6 +433,7 @@ def test_double_integrator_solve_equals_the_exact_lq_solution():
         assert float(s.goal_error(sol.X[-1], p)) < s.goal_tol
 
 
+@pytest.mark.slow  # one more compilation of the solver; the fast float32 smoke test is the rollout above
 def test_double_integrator_float32_solve():
     """The smoke test of float32: the solve runs and lands near the float64 optimum."""
     s = double_integrator.SYSTEM
@@ -452,6 +456,11 @@ def _solve(s, x0=None, params=None):
     return sol, p
 
 
+# Every solve below costs one compilation of the solver (10-20 s on the shared 2-core
+# machine): only the pendulum's runs in the fast suite, beside the double integrator's.
+
+
+@pytest.mark.slow
 def test_unicycle_optimum_matches_a_scalar_riccati_recursion():
     """From (1, 0, 0) the heading stays 0 and the problem is scalar LQ in x with
     x_next = x + dt v: cost 1/2 P_0 with P_N = 100, P = 100 + P - (dt P)^2 / (1 + dt^2 P)."""
@@ -465,6 +474,7 @@ def test_unicycle_optimum_matches_a_scalar_riccati_recursion():
     assert float(s.goal_error(sol.X[-1], p)) < s.goal_tol
 
 
+@pytest.mark.slow
 def test_unicycle_reaches_the_goal_from_a_turned_start():
     s = unicycle.SYSTEM
     sol, p = _solve(s, x0=jnp.array([-1.0, -1.0, 1.0]))
@@ -473,7 +483,6 @@ def test_unicycle_reaches_the_goal_from_a_turned_start():
 
 @pytest.mark.parametrize("name", [
     "pendulum",
-    # each solve costs one compilation of the solver, 10-20 s on the shared 2-core machine
     pytest.param("cartpole", marks=pytest.mark.slow),
     pytest.param("planar_quadrotor", marks=pytest.mark.slow),
 ])

@@ -9,6 +9,7 @@ They know nothing of the solver beyond the `Problem` signature. Look them up by 
     >>> params = s.default_params()
     >>> sol = jilqr.solve(s.problem(), s.initial_state(), s.initial_inputs(s.horizon, params), params)
     >>> bool(s.goal_error(sol.X[-1], params) < s.goal_tol)
+    True
 
 `describe()` gives the rows of a listing (``jilqr systems``); `register` adds your own.
 """
