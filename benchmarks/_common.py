@@ -34,9 +34,9 @@ def compile_time(fn, *args):
 
 
 def machine_info():
-    import numpy
+    from importlib import metadata
 
-    import jilqr
+    import numpy
 
     cpu = platform.processor() or platform.machine()
     try:
@@ -56,6 +56,35 @@ def machine_info():
         "python": platform.python_version(),
         "jax": jax.__version__,
         "numpy": numpy.__version__,
-        "jilqr": jilqr.__version__,
+        "jilqr": metadata.version("jilqr"),
         "platform": platform.platform(),
     }
+
+
+def compile_mpc_run(problem, options, x0, U0, params, key, noise):
+    """`jilqr.mpc.run` jitted and compiled ahead of time for these arguments (the public
+    API only). Returns ``(compiled, compile_s)``; call it as
+    ``compiled(x0, U0, params, key, noise, None)`` (the last argument is plant_params)."""
+    import jilqr
+
+    def run(x0, U0, params, key, noise, plant_params):
+        return jilqr.mpc.run(problem, x0, U0, params, key=key, noise_std=noise, options=options,
+                             plant_params=plant_params)
+
+    t = time.perf_counter()
+    compiled = jax.jit(run).lower(x0, U0, params, key, noise, None).compile()
+    return compiled, time.perf_counter() - t
+
+
+def describe_options(options) -> dict:
+    """`MPCOptions` (with its solver `Options`) as plain JSON values; callables by name."""
+    import dataclasses
+
+    def plain(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if callable(v):
+            return f"{getattr(v, '__module__', '?')}.{getattr(v, '__qualname__', repr(v))}"
+        return list(v) if isinstance(v, tuple) else v
+
+    return plain(options)

@@ -19,7 +19,7 @@ Two step budgets:
     .venv/bin/python benchmarks/bench_sweep.py [--quick] [--out benchmarks/sweep_throughput.json]
 
 With several devices (e.g. ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, one per
-core) the batches are sharded over them (`jilqr._sweep` uses shard_map), e.g.
+core) the batches are sharded over them (`jilqr.sweep` uses shard_map), e.g.
 
     XLA_FLAGS=--xla_force_host_platform_device_count=2 .venv/bin/python benchmarks/bench_sweep.py \
         --budgets full --batches 8 --out benchmarks/sweep_throughput_2devices.json
@@ -39,24 +39,21 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from jax.sharding import NamedSharding  # noqa: E402
-from jax.sharding import PartitionSpec as P  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jilqr  # noqa: E402
-from jilqr import _mpc, _sweep  # noqa: E402
 from jilqr.systems import acrobot  # noqa: E402
 
 NOISE = 0.2
 
 
 def _single(problem, x0, U0, params, options, seed):
+    from _common import compile_mpc_run
+
     key = jax.random.PRNGKey(seed)
     noise = jnp.asarray(NOISE, x0.dtype)
-    t = time.perf_counter()
-    compiled = _mpc._run.lower(problem, x0, U0, params, key, noise, options, None, None).compile()
-    compile_s = time.perf_counter() - t
+    compiled, compile_s = compile_mpc_run(problem, options, x0, U0, params, key, noise)
     t = time.perf_counter()
     result = compiled(x0, U0, params, key, noise, None)
     steps = int(result.steps)
@@ -70,18 +67,12 @@ def _batch(problem, x0, U0, params, options, B, seed0):
     seeds = np.arange(seed0, seed0 + B)
     noise = np.full(B, NOISE)
     init_index = np.zeros(B, np.int32)
-    mesh = _sweep._mesh(None)  # all devices, as jilqr.sweep
-    shared, batched = (x0, U_table, params, None), (seeds, noise, init_index)
-    if mesh is not None:
-        assert B % mesh.size == 0, (B, mesh.size)
-        shared = _sweep._to_global(shared, NamedSharding(mesh, P()))
-        batched = _sweep._to_global(batched, NamedSharding(mesh, P(_sweep.AXIS)))
-    t = time.perf_counter()
-    compiled = _sweep._run_batch.lower(problem, *shared, *batched, options=options, plant=None,
-                                       mesh=mesh).compile()
+    assert B % jax.device_count() == 0, (B, jax.device_count())  # no padding: every seed counts
+    t = time.perf_counter()  # on all devices, as jilqr.sweep
+    run = jilqr.compile_batch(problem, x0, U_table, params, seeds, noise, init_index, options=options)
     compile_s = time.perf_counter() - t
     t = time.perf_counter()
-    stats = compiled(*shared, *batched)
+    stats = run()
     steps = np.asarray(stats.steps)
     wall = time.perf_counter() - t
     return {"batch": B, "compile_s": compile_s, "wall_s": wall, "steps": steps.tolist(),
@@ -127,7 +118,7 @@ def main(argv=None):
             print(f"{name:5s} {str(row['batch']):>10s}: {row['steps_per_s']:8.1f} steps/s "
                   f"({sum(row['steps'])} steps in {row['wall_s']:.2f} s, compile {row['compile_s']:.1f} s, "
                   f"lockstep efficiency {row['lockstep_efficiency']:.2f}, reached {row['reached']})", flush=True)
-    from jilqr._sweep_cli import describe_options
+    from _common import describe_options
 
     out = {"scenario": {"system": "acrobot", "horizon": horizon, "noise_std": NOISE, "init": "zero",
                         "dtype": "float64", "seeds": "0..batch-1", "options": describe_options(base)},

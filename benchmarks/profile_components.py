@@ -14,8 +14,7 @@ from _common import timeit
 
 def profile(N: int = 1000, dtype=jnp.float64):
     import jilqr
-    from jilqr._linesearch import forward_pass, line_search
-    from jilqr._lqr import backward_pass
+    from jilqr.parts import backward_pass, forward_pass, line_search
     from jilqr.systems import acrobot
 
     problem = acrobot.problem()

@@ -31,10 +31,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
 import jilqr  # noqa: E402
-from jilqr import _mpc  # noqa: E402
 from jilqr.systems import acrobot  # noqa: E402
 
-from _common import machine_info, timeit  # noqa: E402
+from _common import compile_mpc_run, machine_info, timeit  # noqa: E402
 from profile_components import profile  # noqa: E402
 
 
@@ -48,9 +47,7 @@ def _mpc_options(**kw):
 
 def _compiled_run(problem, x0, U0, p, key, noise, options):
     """AOT-compiled closed loop; call it as ``compiled(x0, U0, p, key, noise, None)``."""
-    t = time.perf_counter()
-    compiled = _mpc._run.lower(problem, x0, U0, p, key, noise, options, None, None).compile()
-    return compiled, time.perf_counter() - t
+    return compile_mpc_run(problem, options, x0, U0, p, key, noise)
 
 
 def _run_stats(r, wall, dt=0.005):

@@ -8,12 +8,14 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+import numpy as np
+
 from ._adjoint import AbstractAdjoint, ImplicitAdjoint, implicit_solution
 from ._linesearch import LineSearchResult, line_search
 from ._lqr import backward_pass
 from ._options import Options
-from ._problem import Derivatives, Problem, derivatives, rollout, trajectory_cost, validate
-from ._solution import History, Solution, Status
+from ._problem import Derivatives, Problem, derivatives, note_problem, rollout, trajectory_cost, validate
+from ._solution import THROW_TRACED, History, Solution, SolveError, Status, is_traced
 
 
 class _Carry(NamedTuple):
@@ -199,7 +201,7 @@ def _solve(problem: Problem, x0, U0, params, options: Options, fixed_iterations:
 
 
 def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
-          adjoint: AbstractAdjoint = ImplicitAdjoint()) -> Solution:
+          adjoint: AbstractAdjoint = ImplicitAdjoint(), *, throw: bool = False) -> Solution:
     """Solve the optimal control problem from x0 with iLQR, starting from the inputs U0.
 
     **Arguments**
@@ -207,14 +209,25 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
     - `x0`: (n,) initial state.
     - `U0`: (N, m) initial input sequence; the initial states are its rollout from x0.
     - `params`: any pytree passed to the problem's functions, or ``None``.
-    - `options`: a `jilqr.Options`.
+    - `options`: a `jilqr.Options`. The default `Options()` is the plain algorithm of
+      Tassa et al.: strict acceptance (no relaxed ``accept_tol``, which can accept small cost
+      increases) and the parallel line search, which is the faster one under `jax.vmap`
+      (there `lax.cond` runs both branches). `jilqr.MPCOptions` defaults instead to
+      ``Options.paper(line_search="staged")``, tuned for warm-started MPC steps, which
+      accept alpha = 1 almost always; use `Options.paper()` to reproduce the paper's solves.
     - `adjoint`: how derivatives are taken: `jilqr.ImplicitAdjoint()` (default: implicit
       differentiation of the optimality conditions; the derivative in U0 is zero) or
       `jilqr.UnrolledAdjoint()` (autodiff through `max_iterations` iterations).
+    - `throw`: raise `jilqr.SolveError` with the status's message when the solve did not
+      converge. Only for eager calls: under `jax.jit` / `jax.vmap` / `jax.grad` the status
+      is not known at trace time and ``throw=True`` raises `ValueError`; keep the default
+      ``throw=False`` there and check `status`.
 
     **Returns** a `jilqr.Solution`. Works with and without `jax.jit` and under `jax.vmap`
-    (over x0, U0 and params). Shape errors raise `ValueError` at trace time; a non-finite
-    x0, U0 or params gives ``status == Status.NONFINITE`` instead of NaNs.
+    (over x0, U0 and params). Shape errors raise `ValueError` at trace time (an error
+    raised by the problem's own functions is re-raised naming the function and the shapes
+    it got); a non-finite x0, U0 or params gives ``status == Status.NONFINITE`` and
+    finite outputs instead of NaNs. `sol.message` says what the status means.
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a jilqr.Problem, got {type(problem).__name__}")
@@ -223,4 +236,84 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
     if not isinstance(adjoint, AbstractAdjoint):
         raise TypeError(f"adjoint must be a jilqr.ImplicitAdjoint or UnrolledAdjoint, got {type(adjoint).__name__}")
     x0, U0 = validate(problem, x0, U0, params)
-    return adjoint.solve(_solve, problem, x0, U0, params, options)
+    note_problem(problem, x0.shape, U0.shape)
+    sol = adjoint.solve(_solve, problem, x0, U0, params, options)
+    if throw:
+        _raise_if_failed(sol, "jilqr.solve")
+    return sol
+
+
+def _raise_if_failed(sol: Solution, fn: str) -> None:
+    if is_traced(sol.status):
+        raise ValueError(THROW_TRACED.format(fn=fn))
+    status = np.asarray(sol.status)
+    failed = status != Status.CONVERGED
+    if not np.any(failed):
+        return
+    first = int(status[failed][0]) if status.ndim else int(status)
+    where = f"{int(failed.sum())} of {status.size} solves failed; first: " if status.ndim else ""
+    raise SolveError(
+        f"{fn}: {where}{Status.message(first)} [iterations {np.asarray(sol.iterations).max()}, "
+        f"cost {np.asarray(sol.cost).ravel()[0]:.6g}]",
+        status=status if status.ndim else first,
+        result=sol,
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("problem", "options"))
+def _solve_from(problem: Problem, X, U, params, mu, options: Options) -> Solution:
+    ok = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(U)) & _all_finite(params)
+    X_safe = jnp.where(jnp.isfinite(X), X, 0.0)
+    U_safe = jnp.where(jnp.isfinite(U), U, 0.0)
+
+    def primal(x0, warm, params):
+        X, U, mu, ok = warm
+        return iterate(problem, X.at[0].set(x0), U, params, options, mu=mu, start_ok=ok)
+
+    sol = implicit_solution(primal, problem, X_safe[0], (X_safe, U_safe, mu, ok), params)
+    bad = sol.status == Status.NONFINITE
+    return sol._replace(
+        X=jnp.where(bad, X_safe, sol.X),
+        U=jnp.where(bad, U_safe, sol.U),
+        cost=jnp.where(bad, jnp.inf, sol.cost),
+    )
+
+
+def solve_from(problem: Problem, X, U, params=None, options: Options = Options(), *, mu=None,
+               throw: bool = False) -> Solution:
+    """Run iLQR from a given trajectory (X, U) and regularization mu: a warm-started solve.
+
+    - `X`: (N+1, n) states; they need not be dynamically consistent (e.g. an MPC plan
+      shifted by one step): the starting cost is the cost of (X, U) as given, and every
+      accepted iterate is a real rollout from ``X[0]``.
+    - `U`: (N, m) inputs.
+    - `mu`: the starting regularization (default ``options.mu_init``); a traced value.
+    - `options`, `throw`: as `jilqr.solve`.
+
+    Jitted, vmappable, and differentiable like `jilqr.solve` with `ImplicitAdjoint`: in
+    ``X[0]`` and `params`; the rest of the warm start gets zero derivatives. One MPC step's
+    solve is ``solve_from(problem, state.X, state.U, params, options.solver,
+    mu=options.solver.mu_init)``. A non-finite X, U or params gives status NONFINITE with
+    finite outputs.
+    """
+    if not isinstance(problem, Problem):
+        raise TypeError(f"problem must be a jilqr.Problem, got {type(problem).__name__}")
+    if not isinstance(options, Options):
+        raise TypeError(f"options must be a jilqr.Options, got {type(options).__name__}")
+    X = jnp.asarray(X)
+    U = jnp.asarray(U)
+    if X.ndim != 2:
+        raise ValueError(f"X must have shape (N+1, n), got shape {X.shape}")
+    if U.ndim != 2 or U.shape[0] != X.shape[0] - 1:
+        raise ValueError(f"U must have shape (N, m) with N = X.shape[0] - 1 = {X.shape[0] - 1}, "
+                         f"got X of shape {X.shape} and U of shape {U.shape}")
+    x0, U = validate(problem, X[0], U, params)
+    X = X.astype(x0.dtype)
+    note_problem(problem, X.shape, U.shape)
+    mu = jnp.asarray(options.mu_init if mu is None else mu, x0.dtype)
+    if mu.shape != ():
+        raise ValueError(f"mu must be a scalar, got shape {mu.shape}")
+    sol = _solve_from(problem, X, U, params, mu, options)
+    if throw:
+        _raise_if_failed(sol, "jilqr.solve_from")
+    return sol

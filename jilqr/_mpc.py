@@ -30,11 +30,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _deprecation
 from ._ilqr import iterate_implicit
 from ._linesearch import forward_pass
 from ._lqr import backward_pass
 from ._options import Options
-from ._problem import Problem, derivatives, rollout
+from ._problem import Problem, derivatives, note_problem, rollout
+from ._solution import THROW_TRACED, SolveError, Status, is_traced
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,11 +131,12 @@ def initial_guess(kind, horizon: int, m: int = 1, dtype=None) -> jax.Array:
     return jnp.asarray(np.repeat(u[:, None], m, axis=1), dtype)
 
 
-def init_state(problem: Problem, x0, U_init, params) -> MPCState:
-    """The first plan: the rollout of U_init from x0."""
-    X, _ = rollout(problem, x0, U_init, params)
-    N, m = U_init.shape
-    return MPCState(X=X, U=U_init, K=jnp.zeros((N, m, x0.shape[0]), X.dtype), x=x0)
+@_deprecation.renamed_keyword("U_init", "U0")
+def init_state(problem: Problem, x0, U0, params) -> MPCState:
+    """The first plan: the rollout of U0 from x0."""
+    X, _ = rollout(problem, x0, U0, params)
+    N, m = U0.shape
+    return MPCState(X=X, U=U0, K=jnp.zeros((N, m, x0.shape[0]), X.dtype), x=x0)
 
 
 def _last_accepted_alpha(history, iterations):
@@ -324,9 +327,34 @@ def _as_inputs(problem, x0, U_init, noise_std, key):
     if x0.ndim != 1:
         raise ValueError(f"x0 must have shape (n,), got shape {x0.shape}")
     if U_init.ndim != 2:
-        raise ValueError(f"U_init must have shape (N, m), got shape {U_init.shape}")
-    key = jax.random.PRNGKey(0) if key is None else key
+        raise ValueError(f"U0 must have shape (N, m), got shape {U_init.shape}")
+    if key is None:
+        if is_traced(noise_std) or np.any(np.asarray(noise_std) != 0):
+            raise ValueError(
+                "jilqr.mpc: noise_std > 0 (or a traced noise_std) needs an explicit key, e.g. "
+                "key=jax.random.PRNGKey(seed); without noise the key may be omitted")
+        key = jax.random.PRNGKey(0)  # unused: the noise is zero
+    note_problem(problem, x0.shape, U_init.shape)
     return x0, U_init, jnp.asarray(noise_std, x0.dtype), key
+
+
+def _raise_if_failed(result: MPCResult, options: MPCOptions, fn: str) -> None:
+    """``throw=True``: raise `SolveError` when the closed loop failed: its plant state became
+    non-finite, or (with an `error_fn`) it did not reach the goal."""
+    if is_traced(result.steps):
+        raise ValueError(THROW_TRACED.format(fn=fn))
+    steps = int(result.steps)
+    x_last = np.asarray(result.log.x[steps])
+    last = int(result.log.status[steps - 1]) if steps > 0 else None
+    solve_msg = f"; last solve: {Status.message(last)}" if last is not None else ""
+    if not np.all(np.isfinite(x_last)):
+        why = f"the plant state became non-finite at MPC step {steps}"
+    elif options.error_fn is not None and not bool(result.reached):
+        why = (f"the closed loop did not reach the goal in {steps} MPC steps (final error "
+               f"{float(result.final_error):.4g}, goal_tol {options.goal_tol})")
+    else:
+        return
+    raise SolveError(f"{fn}: {why}{solve_msg}", status=last, result=result)
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "options", "plant"))
@@ -337,28 +365,56 @@ def _run(problem, x0, U_init, params, key, noise_std, options, plant, plant_para
     return _loop_result(carry)
 
 
-def run(problem: Problem, x0, U_init, params=None, *, key=None, noise_std=0.0,
-        options: MPCOptions = MPCOptions(), plant: Callable | None = None, plant_params=None) -> MPCResult:
-    """Run the closed loop from x0 with initial plan inputs U_init (N, m).
+@_deprecation.renamed_keyword("U_init", "U0")
+def run(problem: Problem, x0, U0, params=None, *, key=None, noise_std=0.0,
+        options: MPCOptions = MPCOptions(), plant: Callable | None = None, plant_params=None,
+        throw: bool = False) -> MPCResult:
+    """Run the closed loop from x0 with initial plan inputs U0 (N, m).
 
     Stops when ``options.error_fn(x) < options.goal_tol`` or after
     ``options.steps_for(N)`` steps. `key` seeds the input noise of std `noise_std`
-    (a traced value: sweeps over it do not recompile). The plant defaults to the model
-    (`problem.dynamics` with `params`). Jittable and vmappable over x0, U_init, params,
+    (a traced value: sweeps over it do not recompile); it is required when `noise_std`
+    is nonzero or traced (`ValueError` otherwise). The plant defaults to the model
+    (`problem.dynamics` with `params`). Jittable and vmappable over x0, U0, params,
     key and noise_std.
+
+    The default `MPCOptions().solver` is ``Options.paper(line_search="staged")``, not
+    `jilqr.solve`'s `Options()`: the paper's relaxed acceptance keeps warm steps from
+    rejecting round-off-sized changes (which would raise mu), and warm steps accept
+    alpha = 1 almost always, so the staged line search skips the other ten rollouts.
+
+    `throw=True` raises `jilqr.SolveError` when the plant state became non-finite or, with
+    an ``options.error_fn``, the goal was not reached; eager calls only (under `jit` /
+    `vmap` it raises `ValueError`). The old keyword ``U_init=`` still works, with a
+    `DeprecationWarning`.
     """
-    x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
-    return _run(problem, x0, U_init, params, key, noise_std, options, plant, plant_params)
+    x0, U0, noise_std, key = _as_inputs(problem, x0, U0, noise_std, key)
+    result = _run(problem, x0, U0, params, key, noise_std, options, plant, plant_params)
+    if throw:
+        _raise_if_failed(result, options, "jilqr.mpc.run")
+    return result
 
 
-def run_chunked(problem: Problem, x0, U_init, params=None, *, key=None, noise_std=0.0,
+@_deprecation.renamed_keyword("U_init", "U0")
+def run_chunked(problem: Problem, x0, U0, params=None, *, key=None, noise_std=0.0,
                 options: MPCOptions = MPCOptions(), plant=None, plant_params=None,
-                chunk: int = 50, callback: Callable[[int, int], None] | None = None) -> MPCResult:
-    """`run` in chunks of `chunk` MPC steps, calling ``callback(steps_done, max_steps)``
-    between chunks (for progress bars). The result is identical to `run`'s."""
-    x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
-    carry = loop_init(problem, x0, U_init, params, options)
-    S = options.steps_for(U_init.shape[0])
+                chunk: int = 50, callback: Callable[[int, int], None] | None = None,
+                throw: bool = False) -> MPCResult:
+    """`run` in chunks of `chunk` MPC steps, for progress reports. The result is identical
+    to `run`'s. Eager only (it reads the step count between chunks).
+
+    ``callback(steps_done, max_steps)`` is called once with ``steps_done == 0`` when the
+    loop is compiled and about to take its first step (so the time to that call is the
+    compile time), then after every chunk."""
+    x0, U0, noise_std, key = _as_inputs(problem, x0, U0, noise_std, key)
+    carry = loop_init(problem, x0, U0, params, options)
+    S = options.steps_for(U0.shape[0])
+    if callback is not None:
+        # Compile the loop first: advancing to step 0 runs no step.
+        carry = loop_advance(problem, carry, jnp.asarray(0, jnp.int32), params, key, noise_std, options,
+                             plant, plant_params)
+        carry.step.block_until_ready()
+        callback(0, S)
     while True:
         stop_at = jnp.asarray(min(int(carry.step) + chunk, S), jnp.int32)
         carry = loop_advance(problem, carry, stop_at, params, key, noise_std, options, plant, plant_params)
@@ -367,7 +423,10 @@ def run_chunked(problem: Problem, x0, U_init, params=None, *, key=None, noise_st
             callback(steps, S)
         if bool(carry.done) or steps >= S:
             break
-    return loop_result(carry)
+    result = loop_result(carry)
+    if throw:
+        _raise_if_failed(result, options, "jilqr.mpc.run_chunked")
+    return result
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "steps", "options", "plant"))
@@ -389,17 +448,26 @@ def _rollout_fixed(problem, x0, U_init, params, steps, key, noise_std, options, 
                      first_iterations=info.iterations[0], state=state)
 
 
-def rollout_fixed(problem: Problem, x0, U_init, params=None, *, steps: int, key=None, noise_std=0.0,
-                  options: MPCOptions = MPCOptions(), plant: Callable | None = None,
-                  plant_params=None) -> MPCResult:
-    """Exactly `steps` closed-loop MPC steps as a `lax.scan`, for gradients.
+@_deprecation.renamed_keyword("U_init", "U0")
+def run_fixed(problem: Problem, x0, U0, params=None, *, steps: int, key=None, noise_std=0.0,
+              options: MPCOptions = MPCOptions(), plant: Callable | None = None,
+              plant_params=None, throw: bool = False) -> MPCResult:
+    """Exactly `steps` closed-loop MPC steps as a `lax.scan`, for gradients (formerly
+    `rollout_fixed`: it is a closed loop, not an open-loop rollout).
 
     Same arguments as `run`, except that the loop neither stops at the goal nor reads
     ``options.max_steps``; `reached` says whether some state came within ``goal_tol``.
     `jax.grad` and `jax.jvp` go through it (`run`'s `lax.while_loop` admits forward mode
     only): unrolled across MPC steps, implicit within each solve, with respect to x0,
     `params` (the model: costs and dynamics) and `plant_params`. Each solve is treated as
-    exact: use a tight ``options.solver.tol`` where the gradient matters.
+    exact: use a tight ``options.solver.tol`` where the gradient matters. `throw` as in
+    `run` (the goal counts as reached when some state came within ``goal_tol``).
     """
-    x0, U_init, noise_std, key = _as_inputs(problem, x0, U_init, noise_std, key)
-    return _rollout_fixed(problem, x0, U_init, params, int(steps), key, noise_std, options, plant, plant_params)
+    x0, U0, noise_std, key = _as_inputs(problem, x0, U0, noise_std, key)
+    result = _rollout_fixed(problem, x0, U0, params, int(steps), key, noise_std, options, plant, plant_params)
+    if throw:
+        _raise_if_failed(result, options, "jilqr.mpc.run_fixed")
+    return result
+
+
+rollout_fixed = _deprecation.renamed_function(run_fixed, "jilqr.mpc.rollout_fixed", "jilqr.mpc.run_fixed")

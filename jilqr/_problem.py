@@ -20,6 +20,12 @@ class Problem:
     All three are pure JAX functions; `params` is any pytree or ``None``. Derivatives are
     taken with `jax.jacfwd` / `jax.hessian`; nobody writes them by hand. A `Problem` is
     hashable (by the identity of its functions) and is a static argument of `jax.jit`.
+
+    Build a `Problem` once and reuse it: a new `Problem` made from freshly created
+    functions (a lambda or closure re-created in a loop) is a new static argument, so every
+    solve with it compiles again and the compilation cache grows. Pass the numbers that
+    change through `params` instead. `jilqr.solve` warns (`UserWarning`, once) when it
+    sees several such look-alike problems (same code) with the same shapes.
     """
 
     dynamics: Callable[[Any, Any, Any], Any]
@@ -76,8 +82,44 @@ class Derivatives(NamedTuple):
         return self.l_zz[..., self.n :, : self.n]
 
 
+def _describe(tree) -> str:
+    """``float64[6]``-style description of the arrays of a pytree, for error messages."""
+
+    def one(leaf):
+        try:
+            a = leaf if hasattr(leaf, "shape") and hasattr(leaf, "dtype") else jnp.asarray(leaf)
+            return f"{jnp.dtype(a.dtype).name}[{','.join(str(d) for d in a.shape)}]"
+        except Exception:  # not an array: say what it is
+            return type(leaf).__name__
+
+    if tree is None:
+        return "None"
+    text = str(jax.tree.map(one, tree))
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+_PASSTHROUGH = (TypeError, ValueError, IndexError, KeyError, AttributeError, ArithmeticError)
+
+
+def _eval_user(name: str, signature: str, fun, args: dict):
+    """`jax.eval_shape(fun, *args)`, re-raising an error of the user's function with its
+    name and the shapes and dtypes that jilqr passed, chained to the original."""
+    try:
+        return jax.eval_shape(fun, *args.values())
+    except Exception as e:  # noqa: BLE001  (re-raised, chained)
+        given = ", ".join(f"{k}: {_describe(v)}" for k, v in args.items())
+        msg = f"jilqr: {name}({signature}) raised {type(e).__name__} with {given}: {e}"
+        kind = next((t for t in _PASSTHROUGH if isinstance(e, t)), ValueError)
+        raise kind(msg) from e
+
+
 def validate(problem: Problem, x0, U0, params):
-    """Check shapes at trace time; raise `ValueError` naming expected and given shapes."""
+    """Check shapes at trace time; raise `ValueError` naming expected and given shapes.
+
+    An exception raised by one of the problem's functions while it is traced with
+    ``(n,)``, ``(m,)`` arguments is re-raised (as the builtin type it derives from, e.g.
+    `ValueError` or `TypeError`) with the function's name and the shapes and dtypes that
+    jilqr passed, chained to the original."""
     x0 = jnp.asarray(x0)
     U0 = jnp.asarray(U0)
     if x0.ndim != 1:
@@ -88,19 +130,19 @@ def validate(problem: Problem, x0, U0, params):
     dtype = jnp.result_type(x0.dtype, U0.dtype, jnp.float32)
     x_s = jax.ShapeDtypeStruct((n,), dtype)
     u_s = jax.ShapeDtypeStruct((m,), dtype)
-    out = jax.eval_shape(problem.dynamics, x_s, u_s, params)
+    out = _eval_user("dynamics", "x, u, params", problem.dynamics, {"x": x_s, "u": u_s, "params": params})
     if getattr(out, "shape", None) != (n,):
         raise ValueError(
             f"dynamics(x, u, params) must return shape ({n},) for x of shape ({n},) "
             f"and u of shape ({m},), got {getattr(out, 'shape', type(out))}"
         )
-    out = jax.eval_shape(problem.running_cost, x_s, u_s, params)
+    out = _eval_user("running_cost", "x, u, params", problem.running_cost, {"x": x_s, "u": u_s, "params": params})
     if getattr(out, "shape", None) != ():
         raise ValueError(
             f"running_cost(x, u, params) must return a scalar of shape (), got "
             f"{getattr(out, 'shape', type(out))}"
         )
-    out = jax.eval_shape(problem.final_cost, x_s, params)
+    out = _eval_user("final_cost", "x, params", problem.final_cost, {"x": x_s, "params": params})
     if getattr(out, "shape", None) != ():
         raise ValueError(
             f"final_cost(x, params) must return a scalar of shape (), got "
@@ -158,3 +200,45 @@ def derivatives(problem: Problem, X, U, params) -> Derivatives:
     l_z, l_zz = jax.vmap(_grad_and_hessian(l_of_z))(Z)
     lf_x, lf_xx = _grad_and_hessian(lambda x: problem.final_cost(x, params))(X[-1])
     return Derivatives(f_z=f_z, l_z=l_z, l_zz=l_zz, lf_x=lf_x, lf_xx=lf_xx)
+
+
+# Look-alike problems: Problems whose functions have the same code (e.g. a lambda re-created
+# in a loop) but are distinct objects, so each one compiles anew. Keyed by the code objects
+# and the shapes; holds hashes, not the problems.
+_LOOKALIKES: dict = {}
+LOOKALIKE_WARN_AT = 3
+
+
+def _code_of(fun):
+    fun = getattr(fun, "func", fun)  # functools.partial
+    return getattr(fun, "__code__", None)
+
+
+def note_problem(problem: Problem, *shapes) -> None:
+    """Count distinct `Problem` objects with the same function code and argument shapes;
+    warn once (`UserWarning`) when the count reaches `LOOKALIKE_WARN_AT`. Called by the
+    public entry points outside `jit`; cheap (a dict look-up)."""
+    codes = tuple(_code_of(f) for f in (problem.dynamics, problem.running_cost, problem.final_cost))
+    if any(c is None for c in codes):
+        return
+    key = (codes, tuple(tuple(s) for s in shapes))
+    seen, warned = _LOOKALIKES.get(key, (set(), False))
+    if warned:
+        return
+    try:
+        seen.add(hash(problem))
+    except TypeError:
+        return
+    if len(seen) >= LOOKALIKE_WARN_AT and not warned:
+        import warnings
+
+        warnings.warn(
+            f"jilqr: {len(seen)} different Problem objects with the same functions' code and the "
+            f"same shapes were solved; each one compiles again, because a Problem is hashed by the "
+            f"identity of its functions. Create the Problem once and reuse it, passing the numbers "
+            f"that change through params.",
+            UserWarning,
+            stacklevel=3,
+        )
+        warned = True
+    _LOOKALIKES[key] = (seen, warned)

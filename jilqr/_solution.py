@@ -7,6 +7,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class Status(enum.IntEnum):
@@ -21,6 +22,69 @@ class Status(enum.IntEnum):
     def name_of(cls, code) -> str:
         """Readable name of a (concrete) status code, e.g. ``"converged"``."""
         return cls(int(code)).name.lower()
+
+    @classmethod
+    def message(cls, code):
+        """What a (concrete) status code means, in a sentence.
+
+        A scalar code gives a `str`; an array of codes (a vmapped batch) gives a numpy
+        array of `str` of the same shape. Unknown codes (e.g. the -1 padding of MPC logs)
+        give ``"unknown status <code>"``."""
+        codes = np.asarray(code)
+        if codes.ndim == 0:
+            return _message(int(codes))
+        return np.vectorize(_message, otypes=[object])(codes.astype(int))
+
+
+_MESSAGES = {
+    Status.CONVERGED: "converged: the accepted cost decrease fell below Options.tol",
+    Status.MAX_ITERATIONS: (
+        "max_iterations: stopped after Options.max_iterations iterations without converging "
+        "(raise max_iterations, loosen tol, or start from a better U0)"
+    ),
+    Status.REGULARIZATION_LIMIT: (
+        "regularization_limit: the regularization mu exceeded Options.mu_max, no step reduced "
+        "the cost (a poor initial guess, a non-smooth or ill-conditioned problem, or the "
+        "optimum already reached to round-off)"
+    ),
+    Status.NONFINITE: (
+        "nonfinite: x0, U0, params or the initial cost is not finite (NaN or inf); nothing "
+        "was solved and the returned arrays are the finite inputs, cost = inf"
+    ),
+}
+
+
+def _message(code: int) -> str:
+    try:
+        return _MESSAGES[Status(code)]
+    except ValueError:
+        return f"unknown status {code}"
+
+
+class SolveError(RuntimeError):
+    """Raised by ``jilqr.solve(..., throw=True)`` (and the MPC loops) when a solve fails.
+
+    - `status`: the `Status` code (an int, or a numpy array for a batch).
+    - `result`: the `Solution` (or `MPCResult`) that would have been returned.
+    """
+
+    def __init__(self, message: str, status=None, result=None):
+        super().__init__(message)
+        self.status = status
+        self.result = result
+
+
+def is_traced(tree) -> bool:
+    """Whether some leaf of `tree` is a JAX tracer (inside `jit`, `vmap`, `grad`, ...)."""
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
+
+
+THROW_TRACED = (
+    "throw=True needs concrete results, but {fn} is being traced (under jax.jit, jax.vmap, "
+    "jax.grad or similar): the status is only known when the compiled code runs. Use "
+    "throw=False (the default) there and check `status` (or `Status.message(status)`) on the "
+    "result instead."
+)
 
 
 class History(NamedTuple):
@@ -81,3 +145,9 @@ class Solution(NamedTuple):
     def status_name(self) -> str:
         """Readable status (only for an unbatched, concrete solution)."""
         return Status.name_of(self.status)
+
+    @property
+    def message(self):
+        """What `status` means, in a sentence: a `str`, or a numpy array of `str` for a
+        batched solution (concrete solutions only). See `Status.message`."""
+        return Status.message(self.status)

@@ -31,7 +31,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from . import _mpc
+from . import _deprecation, _mpc
 from ._mpc import MPCOptions, MPCResult
 
 AXIS = "tasks"
@@ -46,7 +46,9 @@ class SeedStats(NamedTuple):
     - `mean_iterations`, `p95_iterations`: mean and 95th percentile (linear
       interpolation, as `numpy.percentile`) of the iterations of the warm steps
       (every step but the first); NaN with no warm step.
-    - `max_iterations`: int32 maximum over the warm steps (0 with none).
+    - `peak_iterations`: int32 maximum over the warm steps (0 with none); formerly
+      `max_iterations` (a deprecated alias property, which clashed with
+      `Options.max_iterations`, the cap).
     - `max_mu`: largest final mu of any step.
     - `final_error`: the goal error of the final state.
     - `max_abs_u`: peak |u| of the applied (noisy) inputs.
@@ -57,10 +59,16 @@ class SeedStats(NamedTuple):
     first_iterations: jax.Array
     mean_iterations: jax.Array
     p95_iterations: jax.Array
-    max_iterations: jax.Array
+    peak_iterations: jax.Array
     max_mu: jax.Array
     final_error: jax.Array
     max_abs_u: jax.Array
+
+    @property
+    def max_iterations(self):
+        """Deprecated alias of `peak_iterations`."""
+        _deprecation.warn("SeedStats.max_iterations", "SeedStats.peak_iterations")
+        return self.peak_iterations
 
 
 def seed_stats(result: MPCResult) -> SeedStats:
@@ -88,7 +96,7 @@ def seed_stats(result: MPCResult) -> SeedStats:
         first_iterations=result.first_iterations,
         mean_iterations=jnp.where(none, jnp.nan, mean),
         p95_iterations=jnp.where(none, jnp.nan, p95),
-        max_iterations=jnp.max(jnp.where(warm, iters, 0)),
+        peak_iterations=jnp.max(jnp.where(warm, iters, 0)),
         max_mu=jnp.max(jnp.where(ran, log.mu, -jnp.inf)),
         final_error=result.final_error,
         max_abs_u=jnp.max(jnp.where(ran[:, None], jnp.abs(log.u), 0)),
@@ -245,7 +253,7 @@ def summarize(stats: SeedStats) -> dict:
         "first_iterations_median": stat(np.median, s.first_iterations.astype(float)),
         "mean_iterations": stat(np.mean, s.mean_iterations),
         "p95_iterations_median": stat(np.median, s.p95_iterations),
-        "max_iterations": int(s.max_iterations.max()),
+        "peak_iterations": int(s.peak_iterations.max()),
         "max_mu": stat(np.max, s.max_mu),
         "max_mu_median": stat(np.median, s.max_mu),
         "final_error_median": stat(np.median, s.final_error),
@@ -287,6 +295,13 @@ def run_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *,
     batch over a 1-D mesh; the batch is padded to a multiple of their number.
     """
     mesh = _mesh(devices)
+    args, batched = _batch_inputs(mesh, x0, U_table, params, plant_params, seeds, noise_stds, init_index)
+    out = _run_batch(problem, *args, *batched, options=options, plant=plant, mesh=mesh)
+    return jax.tree.map(lambda a: a[: len(seeds)], _to_host(out))
+
+
+def _batch_inputs(mesh, x0, U_table, params, plant_params, seeds, noise_stds, init_index):
+    """The arguments of `_run_batch`, padded to a multiple of the mesh size and placed."""
     B = len(seeds)
     x0 = jnp.asarray(x0)
     pad = 0 if mesh is None else -B % mesh.size
@@ -299,8 +314,26 @@ def run_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *,
     if mesh is not None:
         args = _to_global(args, NamedSharding(mesh, P()))
         batched = _to_global(batched, NamedSharding(mesh, P(AXIS)))
-    out = _run_batch(problem, *args, *batched, options=options, plant=plant, mesh=mesh)
-    return jax.tree.map(lambda a: a[:B], _to_host(out))
+    return args, batched
+
+
+def compile_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *,
+                  options: MPCOptions, plant=None, plant_params=None,
+                  devices=None) -> Callable[[], SeedStats]:
+    """`run_batch`, compiled ahead of time and not yet run: returns a function of no
+    arguments that runs the batch and returns its `SeedStats`, as `run_batch` would.
+
+    For timing: the compilation happens here, so the returned function's wall time is the
+    run alone. Same arguments as `run_batch`."""
+    mesh = _mesh(devices)
+    B = len(seeds)
+    args, batched = _batch_inputs(mesh, x0, U_table, params, plant_params, seeds, noise_stds, init_index)
+    compiled = _run_batch.lower(problem, *args, *batched, options=options, plant=plant, mesh=mesh).compile()
+
+    def run():
+        return jax.tree.map(lambda a: a[:B], _to_host(compiled(*args, *batched)))
+
+    return run
 
 
 def sweep(problem, x0, params=None, *, seeds: Sequence[int], noise_stds: Sequence[float] = (0.0,),

@@ -121,13 +121,14 @@ def load_batch(out: str, b: int, plan):
         if not (np.array_equal(z["noise_index"], k) and np.array_equal(z["init_index"], i)
                 and np.array_equal(z["seed"], np.asarray(plan.seeds)[s])):
             raise SweepDirError(f"{path} holds other tasks than batch {b} of this sweep")
-        return SeedStats(**{f: z[f] for f in SeedStats._fields})
+        # files written before the rename of max_iterations to peak_iterations still load
+        return SeedStats(**{f: z[f] if f in z else z["max_iterations"] for f in SeedStats._fields})
 
 
 def _placeholder(n):
     from ._sweep import SeedStats
 
-    ints = ("steps", "first_iterations", "max_iterations")
+    ints = ("steps", "first_iterations", "peak_iterations")
     return SeedStats(**{f: np.zeros(n, bool) if f == "reached" else np.full(n, -1, np.int32) if f in ints
                         else np.full(n, np.nan) for f in SeedStats._fields})
 
@@ -258,7 +259,7 @@ def summary_markdown(rows, title="Sweep summary") -> str:
             f"| {r['noise_std']:g} | {r['init']} | {r['seeds']} | {r['reached']} "
             f"| {r['success_rate']:.3f} [{r['ci95_low']:.3f}, {r['ci95_high']:.3f}] | {steps} "
             f"| {_fmt(r['mean_iterations'], '.2f')} | {_fmt(r['p95_iterations_median'], '.2f')} "
-            f"| {r['max_iterations']} | {_fmt(r['first_iterations_median'], '.0f')} | {_fmt(r['max_mu'], '.3g')} "
+            f"| {r['peak_iterations']} | {_fmt(r['first_iterations_median'], '.0f')} | {_fmt(r['max_mu'], '.3g')} "
             f"| {_fmt(r['max_abs_u_median'], '.3f')} / {_fmt(r['max_abs_u'], '.3f')} "
             f"| {_fmt(r['final_error_median'], '.4f')} |")
     return "\n".join(lines) + "\n"

@@ -64,21 +64,24 @@ def _cmd_swingup(args):
     noise = jnp.asarray(args.noise_std, dtype)
     S = options.steps_for(args.horizon)
 
-    # Compile both jitted pieces first (advance with stop_at = 0 runs no step), so that
-    # wall_s excludes compilation.
-    t = time.perf_counter()
-    carry = jilqr.mpc.loop_init(problem, x0, U0, p, options)
-    jilqr.mpc.loop_advance(problem, carry, jnp.asarray(0, jnp.int32), p, key, noise, options, None, None).step.block_until_ready()
-    compile_s = time.perf_counter() - t
-
+    # run_chunked calls back with 0 steps done once the loop is compiled, so that wall_s
+    # excludes compilation.
     bar = ProgressBar("swing-up", enabled=not args.quiet)
     t = time.perf_counter()
+    started = []
+
+    def progress(done, total):
+        if not started:
+            started.append(time.perf_counter())
+        bar.update(done, total)
+
     result = jilqr.mpc.run_chunked(
         problem, x0, U0, p, key=key, noise_std=noise, options=options, chunk=args.chunk,
-        callback=lambda done, total: bar.update(done, total),
+        callback=progress,
     )
     result.steps.block_until_ready()
-    wall_s = time.perf_counter() - t
+    compile_s = started[0] - t
+    wall_s = time.perf_counter() - started[0]
     bar.close("done")
 
     steps = int(result.steps)
