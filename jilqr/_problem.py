@@ -82,15 +82,21 @@ class Derivatives(NamedTuple):
         return self.l_zz[..., self.n :, : self.n]
 
 
+class _Spec(str):
+    """A string that prints without quotes inside a container's repr."""
+
+    __repr__ = str.__str__
+
+
 def _describe(tree) -> str:
     """``float64[6]``-style description of the arrays of a pytree, for error messages."""
 
     def one(leaf):
         try:
             a = leaf if hasattr(leaf, "shape") and hasattr(leaf, "dtype") else jnp.asarray(leaf)
-            return f"{jnp.dtype(a.dtype).name}[{','.join(str(d) for d in a.shape)}]"
+            return _Spec(f"{jnp.dtype(a.dtype).name}[{','.join(str(d) for d in a.shape)}]")
         except Exception:  # not an array: say what it is
-            return type(leaf).__name__
+            return _Spec(type(leaf).__name__)
 
     if tree is None:
         return "None"
