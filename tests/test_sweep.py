@@ -104,7 +104,7 @@ def test_batched_equals_per_seed(reference):
     warm = np.asarray(one.log.iterations[1:steps])
     np.testing.assert_allclose(stats.mean_iterations, warm.mean())
     np.testing.assert_allclose(stats.p95_iterations, np.percentile(warm, 95))
-    assert stats.max_iterations == warm.max()
+    assert stats.peak_iterations == warm.max()
     assert stats.first_iterations == int(one.log.iterations[0])
     np.testing.assert_allclose(stats.max_mu, np.max(np.asarray(one.log.mu[:steps])))
     np.testing.assert_allclose(stats.max_abs_u, np.max(np.abs(np.asarray(one.U))))
