@@ -213,8 +213,9 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
       Tassa et al.: strict acceptance (no relaxed ``accept_tol``, which can accept small cost
       increases) and the parallel line search, which is the faster one under `jax.vmap`
       (there `lax.cond` runs both branches). `jilqr.MPCOptions` defaults instead to
-      ``Options.paper(line_search="staged")``, tuned for warm-started MPC steps, which
-      accept alpha = 1 almost always; use `Options.paper()` to reproduce the paper's solves.
+      ``Options.paper(line_search="staged")``: the paper's settings, with the line search
+      that suits warm-started MPC steps (they accept alpha = 1 almost always). Use
+      `Options.paper()` to reproduce the paper's solves.
     - `adjoint`: how derivatives are taken: `jilqr.ImplicitAdjoint()` (default: implicit
       differentiation of the optimality conditions; the derivative in U0 is zero) or
       `jilqr.UnrolledAdjoint()` (autodiff through `max_iterations` iterations).

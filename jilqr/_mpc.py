@@ -379,9 +379,10 @@ def run(problem: Problem, x0, U0, params=None, *, key=None, noise_std=0.0,
     key and noise_std.
 
     The default `MPCOptions().solver` is ``Options.paper(line_search="staged")``, not
-    `jilqr.solve`'s `Options()`: the paper's relaxed acceptance keeps warm steps from
-    rejecting round-off-sized changes (which would raise mu), and warm steps accept
-    alpha = 1 almost always, so the staged line search skips the other ten rollouts.
+    `jilqr.solve`'s `Options()`: the MPC reproduces the paper, relaxed acceptance included
+    (it changed nothing measurable in our runs, docs/reproduction.md), and warm steps
+    accept alpha = 1 almost always, so the staged line search skips the other ten
+    rollouts. `Options()` keeps the plain algorithm for one-off and vmapped solves.
 
     `throw=True` raises `jilqr.SolveError` when the plant state became non-finite or, with
     an ``options.error_fn``, the goal was not reached; eager calls only (under `jit` /
