@@ -456,9 +456,9 @@ def test_sweep_and_fixed_closed_loop_take_bounds():
     res = jilqr.sweep(PENDULUM, jnp.zeros(2), p, seeds=[0, 1], noise_stds=[0.3], horizon=20, m=1, options=opts,
                       batch=2, bounds=(-0.5, 0.5))
     assert np.all(np.asarray(res.stats.max_abs_u) <= 0.5 + 1e-12)
-    fixed = jilqr.mpc.rollout_fixed(PENDULUM, jnp.zeros(2), jnp.zeros((20, 1)), p, steps=5, key=jax.random.PRNGKey(0),
+    fixed = jilqr.mpc.run_fixed(PENDULUM, jnp.zeros(2), jnp.zeros((20, 1)), p, steps=5, key=jax.random.PRNGKey(0),
                                     noise_std=0.3, options=opts, bounds=(-0.5, 0.5))
     assert np.all(np.abs(np.asarray(fixed.log.u)) <= 0.5)
-    g = jax.grad(lambda hi: jnp.sum(jilqr.mpc.rollout_fixed(PENDULUM, jnp.zeros(2), jnp.zeros((20, 1)), p, steps=3,
+    g = jax.grad(lambda hi: jnp.sum(jilqr.mpc.run_fixed(PENDULUM, jnp.zeros(2), jnp.zeros((20, 1)), p, steps=3,
                                                             options=opts, bounds=(-hi, hi)).log.x[-1] ** 2))(0.5)
     assert np.isfinite(float(g))
