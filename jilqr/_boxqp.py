@@ -70,6 +70,14 @@ class BoxQPResult(NamedTuple):
     iterations: jax.Array
 
 
+def _snap(x, lower, upper):
+    """Components within a few ulps of a bound are put on it: a clamped component must sit
+    exactly on its bound, or its row of K would be computed as free."""
+    tol = 16 * jnp.finfo(x.dtype).eps * (1.0 + jnp.abs(x))
+    x = jnp.where(x - lower <= tol, lower, x)
+    return jnp.where(upper - x <= tol, upper, x)
+
+
 def _clamped(x, grad, lower, upper):
     return ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
 
@@ -83,7 +91,7 @@ def box_qp(H, g, lower, upper, x_init, options: BoxQPOptions = BoxQPOptions()) -
     def value(x):
         return 0.5 * jnp.sum(x * jnp.sum(H * x[None, :], axis=1)) + jnp.sum(g * x)
 
-    x = jnp.clip(x_init, lower, upper)
+    x = _snap(jnp.clip(x_init, lower, upper), lower, upper)
 
     class C(NamedTuple):
         x: jax.Array
@@ -102,7 +110,11 @@ def box_qp(H, g, lower, upper, x_init, options: BoxQPOptions = BoxQPOptions()) -
         v0 = value(c.x)
         cand = jnp.clip(c.x[None, :] + steps[:, None] * d[None, :], lower, upper)
         vals = jax.vmap(value)(cand)
-        accept = (vals - v0) <= options.armijo * steps * slope
+        # Armijo on the projected point, with the slope along the projected displacement
+        # (not s * grad.d): a point a hair inside a bound whose Newton step leaves the box
+        # must still be able to step onto the bound.
+        predicted = jnp.sum((cand - c.x[None, :]) * grad[None, :], axis=1)
+        accept = ((vals - v0) <= options.armijo * predicted) & (predicted < 0)
         j = jnp.argmax(accept)
         found = accept[j] & (slope < 0)
         x_new = jnp.where(found, cand[j], c.x)
@@ -112,9 +124,10 @@ def box_qp(H, g, lower, upper, x_init, options: BoxQPOptions = BoxQPOptions()) -
         return C(x_new, c.it + 1, stop | (c.it + 1 >= options.max_iterations), c.ok & pd)
 
     c = jax.lax.while_loop(lambda c: ~c.done, body, C(x, jnp.asarray(0, jnp.int32), jnp.array(False), jnp.array(True)))
-    grad = g + jnp.sum(H * c.x[None, :], axis=1)
-    free = ~_clamped(c.x, grad, lower, upper)
-    return BoxQPResult(c.x, free, c.ok, c.it)
+    x = _snap(c.x, lower, upper)
+    grad = g + jnp.sum(H * x[None, :], axis=1)
+    free = ~_clamped(x, grad, lower, upper)
+    return BoxQPResult(x, free, c.ok, c.it)
 
 
 class BoxGains(GainSolver):
