@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._options import Options
-from ._problem import Problem, trajectory_cost
+from ._problem import Problem, stage_times, trajectory_cost
 from ._riccati import GainSolver, StageGains, free_block_gains, sweep
 from ._solution import Solution
 
@@ -50,7 +50,7 @@ class AbstractAdjoint:
     """How `jilqr.solve` is differentiated. Subclasses are frozen, hashable dataclasses."""
 
     def solve(self, solve_fn: Callable, problem: Problem, x0, U0, params, options: Options,
-              bounds=None) -> Solution:
+              bounds=None, t0=0) -> Solution:
         raise NotImplementedError
 
 
@@ -83,11 +83,11 @@ class ImplicitAdjoint(AbstractAdjoint):
     - Second-order derivatives (`jax.hessian`, grad of grad) raise `NotImplementedError`.
     """
 
-    def solve(self, solve_fn, problem, x0, U0, params, options, bounds=None):
-        def primal(x0, U0, params, bounds):
-            return solve_fn(problem, x0, U0, params, options, bounds=bounds)
+    def solve(self, solve_fn, problem, x0, U0, params, options, bounds=None, t0=0):
+        def primal(x0, U0, params, bounds, t0):
+            return solve_fn(problem, x0, U0, params, options, bounds=bounds, t0=t0)
 
-        return implicit_solution(primal, problem, x0, U0, params, bounds)
+        return implicit_solution(primal, problem, x0, U0, params, bounds, t0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,14 +104,14 @@ class UnrolledAdjoint(AbstractAdjoint):
     raises `NotImplementedError`.
     """
 
-    def solve(self, solve_fn, problem, x0, U0, params, options, bounds=None):
+    def solve(self, solve_fn, problem, x0, U0, params, options, bounds=None, t0=0):
         if bounds is not None and U0.shape[-1] > 1:
             raise NotImplementedError(
                 "jilqr: UnrolledAdjoint with bounds is supported for m = 1 only: with m > 1 the box QP "
                 "of the backward pass is a lax.while_loop, which reverse-mode autodiff cannot unroll. "
                 "Use ImplicitAdjoint (the default), which differentiates bounded solutions exactly."
             )
-        return solve_fn(problem, x0, U0, params, options, fixed_iterations=True, bounds=bounds)
+        return solve_fn(problem, x0, U0, params, options, fixed_iterations=True, bounds=bounds, t0=t0)
 
 
 # ----------------------------------------------------------------------------- KKT factorization
@@ -143,11 +143,11 @@ class KKTFactor(NamedTuple):
 
 
 def _lagrangian_stage(problem: Problem, n: int):
-    """(z, lam_next, params) -> l(x, u) + lam_next^T f(x, u), z = (x, u)."""
+    """(z, lam_next, t, params) -> l(x, u, t) + lam_next^T f(x, u, t), z = (x, u)."""
 
-    def h(z, lam_next, params):
+    def h(z, lam_next, t, params):
         x, u = z[:n], z[n:]
-        return problem.running_cost(x, u, params) + jnp.sum(lam_next * problem.dynamics(x, u, params))
+        return problem.l(x, u, t, params) + jnp.sum(lam_next * problem.f(x, u, t, params))
 
     return h
 
@@ -202,22 +202,28 @@ def active_set(U, bounds):
     return (U <= lower) | (U >= upper)
 
 
-def _stage_derivatives(problem: Problem, X, U, params):
+def _stage_derivatives(problem: Problem, X, U, params, T):
     n = X.shape[-1]
     Z = jnp.concatenate([X[:-1], U], axis=1)
-    F = jax.vmap(jax.jacfwd(lambda z, p: problem.dynamics(z[:n], z[n:], p)), in_axes=(0, None))(Z, params)
-    l_z = jax.vmap(jax.grad(lambda z, p: problem.running_cost(z[:n], z[n:], p)), in_axes=(0, None))(Z, params)
+    F = jax.vmap(jax.jacfwd(lambda z, t, p: problem.f(z[:n], z[n:], t, p)), in_axes=(0, 0, None))(Z, T, params)
+    l_z = jax.vmap(jax.grad(lambda z, t, p: problem.l(z[:n], z[n:], t, p)), in_axes=(0, 0, None))(Z, T, params)
     return Z, F, l_z
 
 
-def kkt_factor(problem: Problem, X, U, params, bounds=None) -> KKTFactor:
+def _final(problem: Problem, T):
+    """x, params -> final cost at t = T[-1] + 1."""
+    return lambda x, p: problem.lf(x, T[-1] + 1, p)
+
+
+def kkt_factor(problem: Problem, X, U, params, bounds=None, t0=0) -> KKTFactor:
     """Costates and the exact-Hessian Riccati factorization at (X, U), with the active set
     of `bounds` held fixed. Traceable."""
     N, m = U.shape
     n = X.shape[-1]
-    Z, F, l_z = _stage_derivatives(problem, X, U, params)
-    lf_x = jax.grad(problem.final_cost)(X[-1], params)
-    lf_xx = jax.hessian(problem.final_cost)(X[-1], params)
+    T = stage_times(t0, N)
+    Z, F, l_z = _stage_derivatives(problem, X, U, params, T)
+    lf_x = jax.grad(_final(problem, T))(X[-1], params)
+    lf_xx = jax.hessian(_final(problem, T))(X[-1], params)
 
     def costate(lam_next, inputs):
         F_i, lz = inputs
@@ -228,7 +234,7 @@ def kkt_factor(problem: Problem, X, U, params, bounds=None) -> KKTFactor:
     Q_u = l_z[:, n:] + jax.vmap(_mTv)(F[:, :, n:], lam_next)
 
     h = _lagrangian_stage(problem, n)
-    H = jax.vmap(jax.hessian(h), in_axes=(0, 0, None))(Z, lam_next, params)
+    H = jax.vmap(jax.hessian(h), in_axes=(0, 0, 0, None))(Z, lam_next, T, params)
     free = ~active_set(U, bounds)
     r = sweep(F, jnp.zeros_like(l_z), H, jnp.zeros_like(lf_x), lf_xx, KKTGains(),
               solver_xs=(free, jnp.zeros_like(U)))
@@ -268,14 +274,14 @@ def projected_gradient(U, Q_u, bounds):
 
 
 @functools.partial(jax.jit, static_argnames=("problem",))
-def optimality(problem: Problem, X, U, params=None, bounds=None) -> Optimality:
+def optimality(problem: Problem, X, U, params=None, bounds=None, t0=0) -> Optimality:
     """Check the KKT conditions that `ImplicitAdjoint` differentiates, at X (N+1, n),
     U (N, m), optionally for the box problem with `bounds` (lower, upper). Traceable and
     vmappable."""
     U = jnp.asarray(U)
     if bounds is not None:
         bounds = tuple(jnp.broadcast_to(jnp.asarray(b, U.dtype), U.shape) for b in bounds)
-    fac = kkt_factor(problem, jnp.asarray(X), U, params, bounds)
+    fac = kkt_factor(problem, jnp.asarray(X), U, params, bounds, t0)
     return Optimality(
         stationarity=jnp.max(jnp.abs(projected_gradient(U, fac.Q_u, bounds))),
         min_eigenvalue=jnp.min(fac.min_eig),
@@ -288,7 +294,7 @@ def optimality(problem: Problem, X, U, params=None, bounds=None) -> Optimality:
 # ----------------------------------------------------------------------------- the tangent
 
 
-def _linear_terms(problem: Problem, X, U, lam, params, params_dot):
+def _linear_terms(problem: Problem, X, U, lam, params, params_dot, T):
     """d/dtheta of grad_z (l + lam^T f) and of f along the horizon, and of grad l_f, in the
     direction params_dot: (N, n+m), (N, n), (n,)."""
     n = X.shape[-1]
@@ -296,9 +302,9 @@ def _linear_terms(problem: Problem, X, U, lam, params, params_dot):
     Z = jnp.concatenate([X[:-1], U], axis=1)
 
     def stages(p):
-        g = jax.vmap(jax.grad(h), in_axes=(0, 0, None))(Z, lam[1:], p)
-        f = jax.vmap(problem.dynamics, in_axes=(0, 0, None))(X[:-1], U, p)
-        gf = jax.grad(problem.final_cost)(X[-1], p)
+        g = jax.vmap(jax.grad(h), in_axes=(0, 0, 0, None))(Z, lam[1:], T, p)
+        f = jax.vmap(problem.f, in_axes=(0, 0, 0, None))(X[:-1], U, T, p)
+        gf = jax.grad(_final(problem, T))(X[-1], p)
         return g, f, gf
 
     _, (q, c, q_f) = jax.jvp(stages, (params,), (params_dot,))
@@ -321,22 +327,23 @@ def _bound_tangent(U, bounds, bounds_dot):
 
 
 @functools.partial(jax.jit, static_argnames=("problem",))
-def solution_tangent(problem: Problem, X, U, params, x0_dot, params_dot, bounds=None, bounds_dot=None):
+def solution_tangent(problem: Problem, X, U, params, x0_dot, params_dot, bounds=None, bounds_dot=None, t0=0):
     """Tangent (X_dot, U_dot, cost_dot) of the KKT solution at (X, U) in the direction
     (x0_dot, params_dot, bounds_dot): dw = -(dF/dw)^-1 dF/dtheta of the module docstring,
     as one more Riccati sweep (the same `_riccati.sweep` as the factorization, now with the
     linear terms and offsets of the direction) and one forward sweep."""
     N, m = U.shape
     n = X.shape[-1]
-    fac = kkt_factor(problem, X, U, params, bounds)
+    fac = kkt_factor(problem, X, U, params, bounds, t0)
+    T = stage_times(t0, N)
     if _has_float_leaves(params):
-        q, c, q_f = _linear_terms(problem, X, U, fac.lam, params, params_dot)
+        q, c, q_f = _linear_terms(problem, X, U, fac.lam, params, params_dot, T)
     else:
         q = jnp.zeros((N, n + m), X.dtype)
         c = jnp.zeros((N, n), X.dtype)
         q_f = jnp.zeros((n,), X.dtype)
     u_fixed = _bound_tangent(U, bounds, bounds_dot)
-    lf_xx = jax.hessian(problem.final_cost)(X[-1], params)
+    lf_xx = jax.hessian(_final(problem, T))(X[-1], params)
     r = sweep(fac.F, q, fac.H, q_f, lf_xx, KKTGains(), solver_xs=(fac.free, u_fixed), c=c)
 
     def forward(x, inputs):
@@ -347,7 +354,7 @@ def solution_tangent(problem: Problem, X, U, params, x0_dot, params_dot, bounds=
     x_last, (X_dot, U_dot) = jax.lax.scan(forward, x0_dot, (fac.F, r.K, r.k, c))
     X_dot = jnp.concatenate([X_dot, x_last[None]], axis=0)
     _, cost_dot = jax.jvp(
-        lambda X, U, p: trajectory_cost(problem, X, U, p), (X, U, params), (X_dot, U_dot, params_dot)
+        lambda X, U, p: trajectory_cost(problem, X, U, p, t0), (X, U, params), (X_dot, U_dot, params_dot)
     )
     return X_dot, U_dot, cost_dot
 
@@ -380,28 +387,28 @@ def _first_order_only_jvp(primals, tangents):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def implicit_solution(primal: Callable, problem: Problem, x0, warm, params, bounds=None) -> Solution:
-    """``primal(x0, warm, params, bounds) -> Solution``, differentiated implicitly in x0,
-    params and bounds.
+def implicit_solution(primal: Callable, problem: Problem, x0, warm, params, bounds=None, t0=0) -> Solution:
+    """``primal(x0, warm, params, bounds, t0) -> Solution``, differentiated implicitly in x0,
+    params and bounds (`t0`, the first stage's index, is an integer).
 
     `warm` (where the iteration starts: U0, or a warm-start plan) gets zero derivatives.
     The returned solution must start at x0 (``X[0] == x0``).
     """
-    return primal(x0, warm, params, bounds)
+    return primal(x0, warm, params, bounds, t0)
 
 
 @implicit_solution.defjvp
 def _implicit_solution_jvp(primal, problem, primals, tangents):
-    x0, warm, params, bounds = primals
-    x0_dot, _, params_dot, bounds_dot = tangents
+    x0, warm, params, bounds, t0 = primals
+    x0_dot, _, params_dot, bounds_dot, _ = tangents
     # The primal solve runs on undifferentiated values. Should an outer transformation
     # differentiate them once more (second order), `_first_order_only` sees a tangent and
     # raises, instead of differentiating the while loop or mixing rules silently.
     marked = jax.tree.map(
         lambda v: _first_order_only(v) if jnp.issubdtype(jnp.result_type(v), jnp.inexact) else v,
-        (x0, warm, params, bounds),
+        (x0, warm, params, bounds, t0),
     )
     sol = primal(*marked)
-    X_dot, U_dot, cost_dot = solution_tangent(problem, sol.X, sol.U, params, x0_dot, params_dot, bounds, bounds_dot)
+    X_dot, U_dot, cost_dot = solution_tangent(problem, sol.X, sol.U, params, x0_dot, params_dot, bounds, bounds_dot, t0)
     sol_dot = jax.tree.map(_zero_tangent, sol)._replace(X=X_dot, U=U_dot, cost=cost_dot)
     return sol, sol_dot

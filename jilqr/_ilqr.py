@@ -15,7 +15,8 @@ from ._linesearch import LineSearchResult, line_search
 from ._lqr import backward_pass
 from ._options import Options
 from . import _bounds
-from ._problem import Derivatives, Problem, derivatives, dynamics_curvature, note_problem, rollout, trajectory_cost, validate
+from ._problem import (Derivatives, Problem, derivatives, dynamics_curvature, note_problem, rollout, stage_times,
+                       trajectory_cost, validate)
 from ._solution import THROW_TRACED, History, Solution, SolveError, Status, is_traced
 
 
@@ -57,7 +58,7 @@ def _decrease_mu(mu, delta, options: Options):
 
 
 def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_ok=None,
-            fixed_iterations: bool = False, bounds=None) -> Solution:
+            fixed_iterations: bool = False, bounds=None, t0=0) -> Solution:
     """Run iLQR from the trajectory (X, U), which need not be dynamically consistent.
 
     The starting cost is the cost of (X, U) as given (the paper's MPC uses stitched
@@ -65,12 +66,14 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     inside `jax.jit`. `fixed_iterations=True` runs a `lax.scan` of `max_iterations` steps
     (finished steps pass through) instead of the `lax.while_loop`, so that reverse-mode
     autodiff can go through the iterations (`UnrolledAdjoint`). `bounds`: ``None`` or
-    (lower, upper), each (N, m), with U already inside them (control-limited iLQR).
+    (lower, upper), each (N, m), with U already inside them (control-limited iLQR). `t0`:
+    the absolute stage index of U[0] (time-varying problems).
     """
     N, m = U.shape
     n = X.shape[-1]
     dtype = X.dtype
-    cost = trajectory_cost(problem, X, U, params)
+    t0 = jnp.asarray(t0, jnp.int32)
+    cost = trajectory_cost(problem, X, U, params, t0)
     ok0 = jnp.isfinite(cost) & jnp.all(jnp.isfinite(X))
     if start_ok is not None:
         ok0 = ok0 & start_ok
@@ -80,7 +83,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         U=U,
         cost=cost,
         derivs=jax.tree.map(
-            lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(lambda X, U, p: derivatives(problem, X, U, p), X, U, params)
+            lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(lambda X, U, p: derivatives(problem, X, U, p, t0), X, U, params)
         ),
         stale=jnp.array(True),
         K=jnp.zeros((N, m, n), dtype),
@@ -97,12 +100,13 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         # Derivatives are computed lazily, at the start of the iteration that needs them:
         # never twice for one trajectory, and never for the trajectory a solve returns.
         derivs = jax.lax.cond(
-            c.stale, lambda: derivatives(problem, c.X, c.U, params), lambda: c.derivs
+            c.stale, lambda: derivatives(problem, c.X, c.U, params, t0), lambda: c.derivs
         )
         dbounds = None if bounds is None else (bounds[0] - c.U, bounds[1] - c.U)
         second = None
         if options.hessian == "exact":
-            second = (dynamics_curvature(problem, params, n), jnp.concatenate([c.X[:-1], c.U], axis=1))
+            second = (dynamics_curvature(problem, params, n),
+                      (jnp.concatenate([c.X[:-1], c.U], axis=1), stage_times(t0, N)))
         bp = backward_pass(derivs, c.mu, bounds=dbounds, second_order=second, qp=options.qp)
         expected_full = -(bp.dV1 + bp.dV2)
 
@@ -112,7 +116,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
 
         ls = jax.lax.cond(
             bp.ok,
-            lambda: line_search(problem, c.X, c.U, bp.K, bp.k, c.cost, bp.dV1, bp.dV2, params, options, bounds),
+            lambda: line_search(problem, c.X, c.U, bp.K, bp.k, c.cost, bp.dV1, bp.dV2, params, options, bounds, t0),
             rejected,
         )
         accepted = bp.ok & ls.found
@@ -179,27 +183,28 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     )
 
 
-def iterate_implicit(problem: Problem, X, U, params, options: Options, *, mu=None, bounds=None) -> Solution:
+def iterate_implicit(problem: Problem, X, U, params, options: Options, *, mu=None, bounds=None,
+                     t0=0) -> Solution:
     """`iterate`, differentiable by `ImplicitAdjoint`'s rule in X[0], params and bounds (the
     warm start X[1:], U gets zero derivatives). For gradients through MPC."""
 
-    def primal(x0, warm, params, bounds):
-        return iterate(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu, bounds=bounds)
+    def primal(x0, warm, params, bounds, t0):
+        return iterate(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu, bounds=bounds, t0=t0)
 
-    return implicit_solution(primal, problem, X[0], (X, U), params, bounds)
+    return implicit_solution(primal, problem, X[0], (X, U), params, bounds, jnp.asarray(t0, jnp.int32))
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "options", "fixed_iterations"))
 def _solve(problem: Problem, x0, U0, params, options: Options, fixed_iterations: bool = False,
-           bounds=None) -> Solution:
+           bounds=None, t0=0) -> Solution:
     inputs_ok = jnp.all(jnp.isfinite(x0)) & _all_finite(params) & jnp.all(jnp.isfinite(U0))
     bounds_ok = _bounds.valid(bounds)
     bounds = _bounds.safe(bounds)
     x0_safe = jnp.where(jnp.isfinite(x0), x0, 0.0)
     U0 = _bounds.project(U0, bounds)
-    X0, _ = rollout(problem, x0_safe, U0, params)
+    X0, _ = rollout(problem, x0_safe, U0, params, t0)
     sol = iterate(problem, X0, U0, params, options, start_ok=inputs_ok & bounds_ok,
-                  fixed_iterations=fixed_iterations, bounds=bounds)
+                  fixed_iterations=fixed_iterations, bounds=bounds, t0=t0)
     # A non-finite start returns finite, unchanged inputs and status NONFINITE, so that a
     # vmapped batch survives one bad member; invalid bounds give INVALID_BOUNDS likewise.
     bad = sol.status == Status.NONFINITE
@@ -214,7 +219,7 @@ def _solve(problem: Problem, x0, U0, params, options: Options, fixed_iterations:
 
 
 def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
-          adjoint: AbstractAdjoint = ImplicitAdjoint(), *, bounds=None, throw: bool = False) -> Solution:
+          adjoint: AbstractAdjoint = ImplicitAdjoint(), *, bounds=None, t0=0, throw: bool = False) -> Solution:
     """Solve the optimal control problem from x0 with iLQR, starting from the inputs U0.
 
     **Arguments**
@@ -238,6 +243,8 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
       them; the backward pass solves a box QP per stage (control-limited DDP) and the
       forward pass clips. ``lower > upper`` raises `ValueError` (concrete bounds) or gives
       status INVALID_BOUNDS (traced); NaN bounds give INVALID_BOUNDS.
+    - `t0`: absolute stage index of the first stage, for ``Problem(..., time_varying=True)``:
+      stage i sees t = t0 + i (an int, traced; ignored by time-invariant problems).
     - `throw`: raise `jilqr.SolveError` with the status's message when the solve did not
       converge. Only for eager calls: under `jax.jit` / `jax.vmap` / `jax.grad` the status
       is not known at trace time and ``throw=True`` raises `ValueError`; keep the default
@@ -258,10 +265,18 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
     x0, U0 = validate(problem, x0, U0, params)
     bounds = _bounds.normalize(bounds, U0.shape[0], U0.shape[1], U0.dtype)
     note_problem(problem, x0.shape, U0.shape)
-    sol = adjoint.solve(_solve, problem, x0, U0, params, options, bounds)
+    t0 = _check_t0(t0)
+    sol = adjoint.solve(_solve, problem, x0, U0, params, options, bounds, t0)
     if throw:
         _raise_if_failed(sol, "jilqr.solve")
     return sol
+
+
+def _check_t0(t0):
+    t0 = jnp.asarray(t0)
+    if t0.shape != () or not jnp.issubdtype(t0.dtype, jnp.integer):
+        raise ValueError(f"t0 must be an integer scalar (the index of the first stage), got {t0.dtype}{list(t0.shape)}")
+    return t0.astype(jnp.int32)
 
 
 def _raise_if_failed(sol: Solution, fn: str) -> None:
@@ -282,7 +297,7 @@ def _raise_if_failed(sol: Solution, fn: str) -> None:
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "options"))
-def _solve_from(problem: Problem, X, U, params, mu, options: Options, bounds=None) -> Solution:
+def _solve_from(problem: Problem, X, U, params, mu, options: Options, bounds=None, t0=0) -> Solution:
     ok = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(U)) & _all_finite(params) & _bounds.valid(bounds)
     bounds = _bounds.safe(bounds)
     X_safe = jnp.where(jnp.isfinite(X), X, 0.0)
@@ -290,11 +305,11 @@ def _solve_from(problem: Problem, X, U, params, mu, options: Options, bounds=Non
 
     U_safe = _bounds.project(U_safe, bounds)
 
-    def primal(x0, warm, params, bounds):
+    def primal(x0, warm, params, bounds, t0):
         X, U, mu, ok = warm
-        return iterate(problem, X.at[0].set(x0), U, params, options, mu=mu, start_ok=ok, bounds=bounds)
+        return iterate(problem, X.at[0].set(x0), U, params, options, mu=mu, start_ok=ok, bounds=bounds, t0=t0)
 
-    sol = implicit_solution(primal, problem, X_safe[0], (X_safe, U_safe, mu, ok), params, bounds)
+    sol = implicit_solution(primal, problem, X_safe[0], (X_safe, U_safe, mu, ok), params, bounds, t0)
     bad = sol.status == Status.NONFINITE
     return sol._replace(
         X=jnp.where(bad, X_safe, sol.X),
@@ -304,7 +319,7 @@ def _solve_from(problem: Problem, X, U, params, mu, options: Options, bounds=Non
 
 
 def solve_from(problem: Problem, X, U, params=None, options: Options = Options(), *, mu=None,
-               bounds=None, throw: bool = False) -> Solution:
+               bounds=None, t0=0, throw: bool = False) -> Solution:
     """Run iLQR from a given trajectory (X, U) and regularization mu: a warm-started solve.
 
     - `X`: (N+1, n) states; they need not be dynamically consistent (e.g. an MPC plan
@@ -312,7 +327,7 @@ def solve_from(problem: Problem, X, U, params=None, options: Options = Options()
       accepted iterate is a real rollout from ``X[0]``.
     - `U`: (N, m) inputs.
     - `mu`: the starting regularization (default ``options.mu_init``); a traced value.
-    - `options`, `bounds`, `throw`: as `jilqr.solve` (U is projected onto the bounds; the
+    - `options`, `bounds`, `t0`, `throw`: as `jilqr.solve` (U is projected onto the bounds; the
       states are not re-simulated).
 
     Jitted, vmappable, and differentiable like `jilqr.solve` with `ImplicitAdjoint`: in
@@ -339,7 +354,7 @@ def solve_from(problem: Problem, X, U, params=None, options: Options = Options()
     if mu.shape != ():
         raise ValueError(f"mu must be a scalar, got shape {mu.shape}")
     bounds = _bounds.normalize(bounds, U.shape[0], U.shape[1], U.dtype)
-    sol = _solve_from(problem, X, U, params, mu, options, bounds)
+    sol = _solve_from(problem, X, U, params, mu, options, bounds, _check_t0(t0))
     if throw:
         _raise_if_failed(sol, "jilqr.solve_from")
     return sol

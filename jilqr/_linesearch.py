@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from ._options import Options
-from ._problem import Problem
+from ._problem import Problem, stage_times
 
 
 class LineSearchResult(NamedTuple):
@@ -22,24 +22,27 @@ class LineSearchResult(NamedTuple):
     found: jax.Array
 
 
-def forward_pass(problem: Problem, X, U, K, k, alpha, params, x_start=None, bounds=None):
+def forward_pass(problem: Problem, X, U, K, k, alpha, params, x_start=None, bounds=None, t0=0):
     """Eq. 8: u^_i = u_i + alpha k_i + K_i (x^_i - x_i), x^_{i+1} = f(x^_i, u^_i).
 
     With `bounds` (lower, upper), each (N, m), u^_i is clipped to them, feedback term
-    included (control-limited DDP). The rollout starts at `x_start` (default X[0], eq. 5a).
+    included (control-limited DDP). The rollout starts at `x_start` (default X[0], eq. 5a),
+    at stage t0.
     Returns X^ (N+1, n), U^ (N, m) and the total cost.
     """
 
+    T = stage_times(t0, U.shape[0])
+
     def step(x, inputs):
-        x_bar, u_bar, K_i, k_i, b_i = inputs
+        x_bar, u_bar, K_i, k_i, b_i, t = inputs
         u = u_bar + alpha * k_i + jnp.sum(K_i * (x - x_bar)[None, :], axis=1)
         if b_i is not None:
             u = jnp.clip(u, b_i[0], b_i[1])
-        return problem.dynamics(x, u, params), (x, u, problem.running_cost(x, u, params))
+        return problem.f(x, u, t, params), (x, u, problem.l(x, u, t, params))
 
     x_first = X[0] if x_start is None else x_start
-    x_final, (X_new, U_new, running) = jax.lax.scan(step, x_first, (X[:-1], U, K, k, bounds))
-    cost = jnp.sum(running) + problem.final_cost(x_final, params)
+    x_final, (X_new, U_new, running) = jax.lax.scan(step, x_first, (X[:-1], U, K, k, bounds, T))
+    cost = jnp.sum(running) + problem.lf(x_final, T[-1] + 1, params)
     return jnp.concatenate([X_new, x_final[None]], axis=0), U_new, cost
 
 
@@ -53,9 +56,9 @@ def _acceptable(cost_old, costs, expected, options: Options):
     return ok
 
 
-def _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds):
-    X_all, U_all, costs = jax.vmap(forward_pass, in_axes=(None, None, None, None, None, 0, None, None, None))(
-        problem, X, U, K, k, alphas, params, None, bounds
+def _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds, t0):
+    X_all, U_all, costs = jax.vmap(forward_pass, in_axes=(None, None, None, None, None, 0, None, None, None, None))(
+        problem, X, U, K, k, alphas, params, None, bounds, t0
     )
     expected = -(alphas * dV1 + alphas**2 * dV2)
     ok = _acceptable(cost_old, costs, expected, options)
@@ -71,21 +74,21 @@ def _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, 
     )
 
 
-def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, options: Options, bounds=None):
+def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, options: Options, bounds=None, t0=0):
     """Pick the largest alpha of `options.alphas` whose step is acceptable (inputs clipped
     to `bounds` when given)."""
     dtype = X.dtype
     alphas = jnp.asarray(options.alphas, dtype)
     if options.line_search == "parallel" or len(options.alphas) == 1:
-        return _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds)
+        return _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds, t0)
 
     # staged: the full step alone first; the parallel search over the rest only if it fails
-    X1, U1, cost1 = forward_pass(problem, X, U, K, k, alphas[0], params, bounds=bounds)
+    X1, U1, cost1 = forward_pass(problem, X, U, K, k, alphas[0], params, bounds=bounds, t0=t0)
     expected1 = -(alphas[0] * dV1 + alphas[0] ** 2 * dV2)
     ok1 = _acceptable(cost_old, cost1[None], expected1[None], options)[0]
     full = LineSearchResult(X1, U1, cost1, alphas[0], expected1, ok1)
     def rest():
-        r = _parallel(problem, X, U, K, k, alphas[1:], cost_old, dV1, dV2, params, options, bounds)
+        r = _parallel(problem, X, U, K, k, alphas[1:], cost_old, dV1, dV2, params, options, bounds, t0)
         return r._replace(expected_reduction=jnp.where(r.found, r.expected_reduction, expected1))
 
     return jax.lax.cond(ok1, lambda: full, rest)

@@ -147,8 +147,13 @@ def _last_accepted_alpha(history, iterations):
 
 
 def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPCOptions,
-         plant: Callable | None = None, plant_params=None, bounds=None):
+         plant: Callable | None = None, plant_params=None, bounds=None, t=0):
     """One MPC step; returns (next MPCState, StepInfo, Solution). Traceable.
+
+    `t`: the index of this MPC step (int, traced). The step's solve starts at stage t0 = t,
+    so a time-varying problem's reference slides with the plan; the plant is stepped at t,
+    and the shifted plan starts at t + 1. A `plant` takes the problem's signature
+    (``plant(x, u, t, plant_params)`` for a time-varying problem).
 
     `bounds`: ``None`` or (lower, upper), each (N, m), the input limits of every plan (stage
     i of each plan). The plan is optimized under them, and the applied input (noise
@@ -157,18 +162,24 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
     Differentiable: each solve by implicit differentiation in the measured state and
     `params` (the warm start gets zero derivatives), the rest by plain autodiff.
     """
-    plant = problem.dynamics if plant is None else plant
+    t = jnp.asarray(t, jnp.int32)
+    N = state.U.shape[0]
     plant_params = params if plant_params is None else plant_params
     # (a) optimize from the warm start, mu reset
     sol = iterate_implicit(problem, state.X, state.U, params, options.solver, mu=options.solver.mu_init,
-                           bounds=bounds)
+                           bounds=bounds, t0=t)
     # (b) apply the first input, with noise, to the plant
     u = sol.U[0] + noise_std * jax.random.normal(key, sol.U[0].shape, sol.U.dtype)
     if bounds is not None:
         u = jnp.clip(u, bounds[0][0], bounds[1][0])
-    x_next = plant(state.x, u, plant_params)
+    if plant is None:
+        x_next = problem.f(state.x, u, t, plant_params)
+    elif problem.time_varying:
+        x_next = plant(state.x, u, t, plant_params)
+    else:
+        x_next = plant(state.x, u, plant_params)
     # (c) shift the plan
-    x_tail = problem.dynamics(sol.X[-1], sol.U[-1], params)
+    x_tail = problem.f(sol.X[-1], sol.U[-1], t + N, params)
     X_shift = jnp.concatenate([sol.X[1:], x_tail[None]], axis=0)
     U_shift = jnp.concatenate([sol.U[1:], sol.U[-1:]], axis=0)
     K_shift = jnp.concatenate([sol.K[1:], sol.K[-1:]], axis=0)
@@ -180,14 +191,14 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
         K = K_shift
         if options.feedback_gains == "fresh":
             db = None if bounds is None else (bounds[0] - U_shift, bounds[1] - U_shift)
-            bp = backward_pass(derivatives(problem, X_shift, U_shift, params), 0.0, bounds=db,
+            bp = backward_pass(derivatives(problem, X_shift, U_shift, params, t + 1), 0.0, bounds=db,
                                qp=options.solver.qp)
             K = jnp.where(bp.ok, bp.K, K_shift)
         elif options.feedback_gains == "none":
             K = jnp.zeros_like(K_shift)
         zero_k = jnp.zeros_like(U_shift)
         X_new, U_new, _ = forward_pass(problem, X_shift, U_shift, K, zero_k, 0.0, params, x_start=x_next,
-                                       bounds=bounds)
+                                       bounds=bounds, t0=t + 1)
         ok = jnp.all(jnp.isfinite(X_new)) & jnp.all(jnp.isfinite(U_new))
         X_fallback = X_shift.at[0].set(x_next)
         new = MPCState(
@@ -295,7 +306,7 @@ def _loop_advance(problem, carry: LoopCarry, stop_at, params, key, noise_std, op
 
     def body(c: LoopCarry) -> LoopCarry:
         k = jax.random.fold_in(key, c.step)  # chunking-independent noise
-        state, info, _ = step(problem, c.state, params, k, noise_std, options, plant, plant_params, bounds)
+        state, info, _ = step(problem, c.state, params, k, noise_std, options, plant, plant_params, bounds, c.step)
         i = c.step
         log = c.log
         log = MPCLog(
@@ -452,7 +463,7 @@ def _rollout_fixed(problem, x0, U_init, params, steps, key, noise_std, options, 
 
     def body(state, i):
         state, info, _ = step(problem, state, params, jax.random.fold_in(key, i), noise_std, options,
-                              plant, plant_params, bounds)
+                              plant, plant_params, bounds, i)
         return state, info
 
     state, info = jax.lax.scan(body, state, jnp.arange(steps, dtype=jnp.int32))

@@ -17,6 +17,13 @@ class Problem:
     - `running_cost(x, u, params) -> scalar`.
     - `final_cost(x, params) -> scalar`.
 
+    With ``time_varying=True`` each function also gets the absolute stage index `t` (an
+    int32 scalar, traced): `dynamics(x, u, t, params)`, `running_cost(x, u, t, params)`,
+    `final_cost(x, t, params)`. Stage i of a solve sees t = t0 + i (`jilqr.solve(...,
+    t0=...)`), the final cost t = t0 + N, and MPC step s solves with t0 = s, so a reference
+    trajectory indexed by t slides with the plan. Index arrays with `t` directly (e.g.
+    ``ref[t]``; JAX clamps out-of-range indices) or with ``jnp.take(ref, t, mode="clip")``.
+
     All three are pure JAX functions; `params` is any pytree or ``None``. Derivatives are
     taken with `jax.jacfwd` / `jax.hessian`; nobody writes them by hand. A `Problem` is
     hashable (by the identity of its functions) and is a static argument of `jax.jit`.
@@ -28,9 +35,28 @@ class Problem:
     sees several such look-alike problems (same code) with the same shapes.
     """
 
-    dynamics: Callable[[Any, Any, Any], Any]
-    running_cost: Callable[[Any, Any, Any], Any]
-    final_cost: Callable[[Any, Any], Any]
+    dynamics: Callable[..., Any]
+    running_cost: Callable[..., Any]
+    final_cost: Callable[..., Any]
+    time_varying: bool = dataclasses.field(default=False, kw_only=True)
+
+    # The solver calls these: one signature, with t, for both kinds of problem.
+    def f(self, x, u, t, params):
+        """dynamics at absolute stage t."""
+        return self.dynamics(x, u, t, params) if self.time_varying else self.dynamics(x, u, params)
+
+    def l(self, x, u, t, params):  # noqa: E743
+        """running cost at absolute stage t."""
+        return self.running_cost(x, u, t, params) if self.time_varying else self.running_cost(x, u, params)
+
+    def lf(self, x, t, params):
+        """final cost at absolute stage t (= t0 + N)."""
+        return self.final_cost(x, t, params) if self.time_varying else self.final_cost(x, params)
+
+
+def stage_times(t0, N: int):
+    """(N,) int32 absolute stage indices t0 .. t0 + N - 1."""
+    return jnp.asarray(t0, jnp.int32) + jnp.arange(N, dtype=jnp.int32)
 
 
 class Derivatives(NamedTuple):
@@ -136,42 +162,53 @@ def validate(problem: Problem, x0, U0, params):
     dtype = jnp.result_type(x0.dtype, U0.dtype, jnp.float32)
     x_s = jax.ShapeDtypeStruct((n,), dtype)
     u_s = jax.ShapeDtypeStruct((m,), dtype)
-    out = _eval_user("dynamics", "x, u, params", problem.dynamics, {"x": x_s, "u": u_s, "params": params})
+    if problem.time_varying:
+        t_s = jax.ShapeDtypeStruct((), jnp.int32)
+        f_args = {"x": x_s, "u": u_s, "t": t_s, "params": params}
+        lf_args = {"x": x_s, "t": t_s, "params": params}
+    else:
+        f_args = {"x": x_s, "u": u_s, "params": params}
+        lf_args = {"x": x_s, "params": params}
+    sig, sig_f = ", ".join(f_args), ", ".join(lf_args)
+    out = _eval_user("dynamics", sig, problem.dynamics, f_args)
     if getattr(out, "shape", None) != (n,):
         raise ValueError(
-            f"dynamics(x, u, params) must return shape ({n},) for x of shape ({n},) "
+            f"dynamics({sig}) must return shape ({n},) for x of shape ({n},) "
             f"and u of shape ({m},), got {getattr(out, 'shape', type(out))}"
         )
-    out = _eval_user("running_cost", "x, u, params", problem.running_cost, {"x": x_s, "u": u_s, "params": params})
+    out = _eval_user("running_cost", sig, problem.running_cost, f_args)
     if getattr(out, "shape", None) != ():
         raise ValueError(
-            f"running_cost(x, u, params) must return a scalar of shape (), got "
+            f"running_cost({sig}) must return a scalar of shape (), got "
             f"{getattr(out, 'shape', type(out))}"
         )
-    out = _eval_user("final_cost", "x, params", problem.final_cost, {"x": x_s, "params": params})
+    out = _eval_user("final_cost", sig_f, problem.final_cost, lf_args)
     if getattr(out, "shape", None) != ():
         raise ValueError(
-            f"final_cost(x, params) must return a scalar of shape (), got "
+            f"final_cost({sig_f}) must return a scalar of shape (), got "
             f"{getattr(out, 'shape', type(out))}"
         )
     return x0.astype(dtype), U0.astype(dtype)
 
 
-def rollout(problem: Problem, x0, U, params):
-    """Open-loop rollout. Returns X (N+1, n) and the total cost."""
+def rollout(problem: Problem, x0, U, params, t0=0):
+    """Open-loop rollout from stage t0. Returns X (N+1, n) and the total cost."""
+    T = stage_times(t0, U.shape[0])
 
-    def step(x, u):
-        return problem.dynamics(x, u, params), (x, problem.running_cost(x, u, params))
+    def step(x, ut):
+        u, t = ut
+        return problem.f(x, u, t, params), (x, problem.l(x, u, t, params))
 
-    x_final, (X, running) = jax.lax.scan(step, x0, U)
+    x_final, (X, running) = jax.lax.scan(step, x0, (U, T))
     X = jnp.concatenate([X, x_final[None]], axis=0)
-    return X, jnp.sum(running) + problem.final_cost(x_final, params)
+    return X, jnp.sum(running) + problem.lf(x_final, T[-1] + 1, params)
 
 
-def trajectory_cost(problem: Problem, X, U, params):
-    """Total cost of a given (X, U), without re-simulating."""
-    running = jax.vmap(problem.running_cost, in_axes=(0, 0, None))(X[:-1], U, params)
-    return jnp.sum(running) + problem.final_cost(X[-1], params)
+def trajectory_cost(problem: Problem, X, U, params, t0=0):
+    """Total cost of a given (X, U) from stage t0, without re-simulating."""
+    T = stage_times(t0, U.shape[0])
+    running = jax.vmap(problem.l, in_axes=(0, 0, 0, None))(X[:-1], U, T, params)
+    return jnp.sum(running) + problem.lf(X[-1], T[-1] + 1, params)
 
 
 def _grad_and_hessian(fun):
@@ -189,32 +226,34 @@ def _grad_and_hessian(fun):
     return value
 
 
-def derivatives(problem: Problem, X, U, params) -> Derivatives:
-    """Derivatives of dynamics and costs along (X, U), vmapped over the horizon:
-    `jax.jacfwd` of the dynamics and `jax.hessian`-style forward-over-reverse of the costs,
-    both in z = (x, u)."""
+def derivatives(problem: Problem, X, U, params, t0=0) -> Derivatives:
+    """Derivatives of dynamics and costs along (X, U) from stage t0, vmapped over the
+    horizon: `jax.jacfwd` of the dynamics and `jax.hessian`-style forward-over-reverse of
+    the costs, both in z = (x, u)."""
     n = X.shape[-1]
     Z = jnp.concatenate([X[:-1], U], axis=1)
+    T = stage_times(t0, U.shape[0])
 
-    def f_of_z(z):
-        return problem.dynamics(z[:n], z[n:], params)
+    def f_of_z(z, t):
+        return problem.f(z[:n], z[n:], t, params)
 
-    def l_of_z(z):
-        return problem.running_cost(z[:n], z[n:], params)
+    def l_of_z(z, t):
+        return problem.l(z[:n], z[n:], t, params)
 
-    f_z = jax.vmap(jax.jacfwd(f_of_z))(Z)
-    l_z, l_zz = jax.vmap(_grad_and_hessian(l_of_z))(Z)
-    lf_x, lf_xx = _grad_and_hessian(lambda x: problem.final_cost(x, params))(X[-1])
+    f_z = jax.vmap(jax.jacfwd(f_of_z))(Z, T)
+    l_z, l_zz = jax.vmap(lambda z, t: _grad_and_hessian(lambda z: l_of_z(z, t))(z))(Z, T)
+    lf_x, lf_xx = _grad_and_hessian(lambda x: problem.lf(x, T[-1] + 1, params))(X[-1])
     return Derivatives(f_z=f_z, l_z=l_z, l_zz=l_zz, lf_x=lf_x, lf_xx=lf_xx)
 
 
 def dynamics_curvature(problem: Problem, params, n: int):
-    """``(V_x, z) -> d^2/dz^2 [V_x^T f(z)]``: the second-order term of exact DDP, the
-    dynamics Hessians contracted with the next stage's value gradient, without forming the
-    (n, n+m, n+m) tensor."""
+    """``(V_x, (z, t)) -> d^2/dz^2 [V_x^T f(z, t)]``: the second-order term of exact DDP,
+    the dynamics Hessians contracted with the next stage's value gradient, without forming
+    the (n, n+m, n+m) tensor."""
 
-    def term(V_x, z):
-        return jax.hessian(lambda z: jnp.sum(V_x * problem.dynamics(z[:n], z[n:], params)))(z)
+    def term(V_x, zt):
+        z, t = zt
+        return jax.hessian(lambda z: jnp.sum(V_x * problem.f(z[:n], z[n:], t, params)))(z)
 
     return term
 # Look-alike problems: Problems whose functions have the same code (e.g. a lambda re-created
