@@ -1,7 +1,9 @@
-"""Shared test problems: a linear-quadratic problem with a dense KKT answer, a pendulum."""
+"""Shared test problems: LQ with a dense KKT answer, a pendulum, an independent Lagrangian
+acrobot model, a two-input unicycle, and reference rollouts / Riccati gains."""
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -105,3 +107,147 @@ PENDULUM = jilqr.Problem(pendulum_dynamics, pendulum_running_cost, pendulum_fina
 
 def pendulum_params(dtype=jnp.float64):
     return {k: jnp.asarray(v, dtype) for k, v in dict(g=9.81, l=1.0, b=0.1, mass=1.0, dt=0.05).items()}
+
+
+# ----------------------------------------------------------------------------- acrobot, Lagrangian
+# An independent model of the paper's acrobot (Table 1 conventions), from link geometry only:
+# q1 is the angle of link 1 from hanging straight down, q2 the angle of link 2 relative to
+# link 1, I1 and I2 the inertias of the links about their centres of mass, which lie lc1 and
+# lc2 along the links. Nothing here reads jilqr's coefficients a1..a5.
+
+
+def acrobot_com_positions(q, mp):
+    """Centres of mass of the two links, (x right, y up), pivot at the origin."""
+    q1, q2 = q[0], q[1]
+    down1 = jnp.stack([jnp.sin(q1), -jnp.cos(q1)])
+    down12 = jnp.stack([jnp.sin(q1 + q2), -jnp.cos(q1 + q2)])
+    return mp.lc1 * down1, mp.l1 * down1 + mp.lc2 * down12
+
+
+def acrobot_kinetic(q, dq, mp):
+    """T = sum 1/2 m |v_com|^2 + 1/2 I omega^2, the COM velocities by autodiff of positions."""
+    J1, J2 = jax.jacfwd(lambda q: acrobot_com_positions(q, mp))(q)
+    v1, v2 = J1 @ dq, J2 @ dq
+    return (0.5 * mp.m1 * v1 @ v1 + 0.5 * mp.m2 * v2 @ v2
+            + 0.5 * mp.I1 * dq[0] ** 2 + 0.5 * mp.I2 * (dq[0] + dq[1]) ** 2)
+
+
+def acrobot_potential(q, mp):
+    p1, p2 = acrobot_com_positions(q, mp)
+    return mp.g * (mp.m1 * p1[1] + mp.m2 * p2[1])
+
+
+def acrobot_lagrangian(q, dq, mp):
+    return acrobot_kinetic(q, dq, mp) - acrobot_potential(q, mp)
+
+
+def acrobot_lagrangian_terms(q, dq, mp):
+    """M(q), c(q, dq), e(q) of M qdd + c + e = tau, from Euler-Lagrange:
+    d/dt dL/d(dq) - dL/dq = tau, i.e. M = d2L/d(dq)2, c = d2L/d(dq)dq dq - dT/dq, e = dV/dq."""
+    M = jax.hessian(acrobot_lagrangian, argnums=1)(q, dq, mp)
+    L_dq_q = jax.jacfwd(jax.grad(acrobot_lagrangian, argnums=1), argnums=0)(q, dq, mp)
+    c = L_dq_q @ dq - jax.grad(acrobot_kinetic, argnums=0)(q, dq, mp)
+    e = jax.grad(acrobot_potential)(q, mp)
+    return M, c, e
+
+
+def acrobot_lagrangian_accelerations(x, u, mp):
+    M, c, e = acrobot_lagrangian_terms(x[:2], x[2:], mp)
+    tau = jnp.stack([jnp.zeros_like(u[0]), u[0]])  # only joint 2 is actuated
+    return jnp.linalg.solve(M, tau - c - e)
+
+
+def acrobot_lagrangian_energy(x, mp):
+    return acrobot_kinetic(x[:2], x[2:], mp) + acrobot_potential(x[:2], mp)
+
+
+def rk4_step(f, x, h):
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+# ----------------------------------------------------------------------------- two-input unicycle
+# A nonlinear problem with m = 2: a unicycle (px, py, heading) driven by speed and turn rate,
+# with a state-input cross term in the running cost so that l_ux is not zero.
+
+UNI_GOAL = np.array([1.0, 0.5, 0.5 * np.pi])
+
+
+def unicycle_dynamics(x, u, p):
+    px, py, th = x[0], x[1], x[2]
+    v, w = u[0], u[1]
+    return jnp.stack([px + p["dt"] * v * jnp.cos(th), py + p["dt"] * v * jnp.sin(th), th + p["dt"] * w])
+
+
+def unicycle_running_cost(x, u, p):
+    e = x - p["goal"]
+    return (0.5 * p["r"] * jnp.sum(u * u) + 0.5 * p["q"] * jnp.sum(e * e)
+            + p["cross"] * u[0] * jnp.sin(x[2]) * u[1])
+
+
+def unicycle_final_cost(x, p):
+    e = x - p["goal"]
+    return 0.5 * p["qf"] * jnp.sum(e * e)
+
+
+UNICYCLE = jilqr.Problem(unicycle_dynamics, unicycle_running_cost, unicycle_final_cost)
+
+
+def unicycle_params(dtype=jnp.float64):
+    p = dict(dt=0.1, r=0.1, q=0.01, qf=20.0, cross=0.02)
+    out = {k: jnp.asarray(v, dtype) for k, v in p.items()}
+    out["goal"] = jnp.asarray(UNI_GOAL, dtype)
+    return out
+
+
+def single_shooting_cost(problem, x0, U, params):
+    """sum l(x_i, u_i) + l_f(x_N) along the rollout of U from x0: its own `lax.scan`,
+    independent of jilqr.rollout."""
+
+    def step(x, u):
+        return problem.dynamics(x, u, params), problem.running_cost(x, u, params)
+
+    x_final, running = jax.lax.scan(step, x0, U)
+    return jnp.sum(running) + problem.final_cost(x_final, params)
+
+
+def python_rollout(dynamics, x0, U, params):
+    X = [x0]
+    for u in U:
+        X.append(dynamics(X[-1], u, params))
+    return jnp.stack(X)
+
+
+def riccati_gains(problem, X, U, params):
+    """Feedback gains K (N, m, n) of the Gauss-Newton LQR expansion of `problem` around
+    (X, U), mu = 0: numpy Riccati recursion on jax.jacfwd / jax.hessian of the problem's own
+    functions (not jilqr.derivatives, not jilqr's backward pass)."""
+    X, U = np.asarray(X), np.asarray(U)
+    N, m = U.shape
+    n = X.shape[1]
+    fx = jax.jacfwd(problem.dynamics, argnums=0)
+    fu = jax.jacfwd(problem.dynamics, argnums=1)
+    lx = jax.grad(problem.running_cost, argnums=0)
+    lu = jax.grad(problem.running_cost, argnums=1)
+    H = jax.hessian(problem.running_cost, argnums=(0, 1))
+    Vx = np.asarray(jax.grad(problem.final_cost)(X[-1], params))
+    Vxx = np.asarray(jax.hessian(problem.final_cost)(X[-1], params))
+    K = np.zeros((N, m, n))
+    for i in reversed(range(N)):
+        x, u = X[i], U[i]
+        A, B = np.asarray(fx(x, u, params)), np.asarray(fu(x, u, params))
+        (hxx, hxu), (hux, huu) = [[np.asarray(b) for b in row] for row in H(x, u, params)]
+        Qx = np.asarray(lx(x, u, params)) + A.T @ Vx
+        Qu = np.asarray(lu(x, u, params)) + B.T @ Vx
+        Qxx = hxx + A.T @ Vxx @ A
+        Quu = huu + B.T @ Vxx @ B
+        Qux = hux + B.T @ Vxx @ A
+        K[i] = -np.linalg.solve(Quu, Qux)
+        k = -np.linalg.solve(Quu, Qu)
+        Vx = Qx + K[i].T @ Quu @ k + K[i].T @ Qu + Qux.T @ k
+        Vxx = Qxx + K[i].T @ Quu @ K[i] + K[i].T @ Qux + Qux.T @ K[i]
+        Vxx = 0.5 * (Vxx + Vxx.T)
+    return K

@@ -10,24 +10,75 @@ from hypothesis import strategies as st
 import jilqr
 from jilqr.systems import acrobot
 
+import helpers
+
 P = acrobot.default_params(jnp.float64)
 
 states = st.lists(st.floats(-10.0, 10.0), min_size=4, max_size=4).map(lambda v: jnp.asarray(v))
 
 
-@settings(max_examples=30, deadline=None)
+# --------------------------------------------------------------------------- eq. 12 vs a Lagrangian
+# The reference model (tests/helpers.py) is built from link geometry and autodiff of
+# L = T - V, not from acrobot._coefficients or acrobot.mass_matrix.
+
+
+@settings(max_examples=25, deadline=None)
 @given(x=states, u=st.floats(-5.0, 5.0))
-def test_dynamics_jacobians_match_central_differences(x, u):
+def test_equations_of_motion_match_lagrangian(x, u):
+    """M(q), the accelerations of eq. 12 and the continuous dynamics against Euler-Lagrange
+    applied to L = T - V. Differences are round-off: measured at most 4e-16 on M and
+    6e-16 (relative) on the accelerations."""
+    mp = P.model
     u = jnp.array([u])
-    f_x, f_u = jax.jacfwd(acrobot.dynamics, argnums=(0, 1))(x, u, P)
-    h = 1e-6
-    fd_x = np.stack(
-        [(acrobot.dynamics(x + h * e, u, P) - acrobot.dynamics(x - h * e, u, P)) / (2 * h) for e in jnp.eye(4)],
-        axis=1,
-    )
-    fd_u = (acrobot.dynamics(x, u + h, P) - acrobot.dynamics(x, u - h, P)) / (2 * h)
-    np.testing.assert_allclose(f_x, fd_x, rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(f_u[:, 0], fd_u, rtol=1e-6, atol=1e-7)
+    M_ref, c_ref, e_ref = helpers.acrobot_lagrangian_terms(x[:2], x[2:], mp)
+    np.testing.assert_allclose(acrobot.mass_matrix(x[:2], mp), M_ref, rtol=1e-13, atol=1e-13)
+    qdd_ref = helpers.acrobot_lagrangian_accelerations(x, u, mp)
+    scale = 1.0 + float(jnp.max(jnp.abs(qdd_ref)))
+    np.testing.assert_allclose(acrobot.accelerations(x, u, mp), qdd_ref, rtol=0, atol=1e-12 * scale)
+    xdot = acrobot.continuous_dynamics(x, u, mp)
+    np.testing.assert_array_equal(xdot[:2], x[2:])
+    np.testing.assert_allclose(xdot[2:], qdd_ref, rtol=0, atol=1e-12 * scale)
+    # the residual of eq. 12 with the reference c and e: M qdd + c + e = (0, tau)
+    lhs = M_ref @ acrobot.accelerations(x, u, mp) + c_ref + e_ref
+    np.testing.assert_allclose(lhs, [0.0, float(u[0])], rtol=0, atol=1e-11 * scale * float(jnp.max(M_ref)))
+    # the explicit Euler step of the paper
+    np.testing.assert_allclose(acrobot.dynamics(x, u, P), x + mp.dt * jnp.concatenate([x[2:], qdd_ref]),
+                               rtol=1e-13, atol=1e-12 * scale * float(mp.dt))
+    np.testing.assert_allclose(acrobot.energy(x, mp), helpers.acrobot_lagrangian_energy(x, mp),
+                               rtol=1e-13, atol=1e-12)
+
+
+def test_energy_is_conserved_under_fine_rk4_and_its_rate_is_the_input_power():
+    """u = 0: RK4 with dt = 1e-3 over 2 s of the library's continuous dynamics keeps the
+    reference energy T + V to 1e-10 relative (measured 2e-13 from a fast, chaotic start;
+    a sign error in c or e gives O(1)). With an input, dE/dt = tau * dq2."""
+    mp = P.model
+    f = lambda x: acrobot.continuous_dynamics(x, jnp.zeros(1), mp)  # noqa: E731
+    x0 = jnp.array([1.0, -0.5, 2.0, -3.0])
+
+    @jax.jit
+    def simulate(x0):
+        def body(x, _):
+            x = helpers.rk4_step(f, x, 1e-3)
+            return x, x
+
+        return jax.lax.scan(body, x0, None, length=2000)[1]
+
+    X = simulate(x0)
+    E = jax.vmap(lambda x: helpers.acrobot_lagrangian_energy(x, mp))(X)
+    E0 = helpers.acrobot_lagrangian_energy(x0, mp)
+    drift = float(jnp.max(jnp.abs(E - E0)) / jnp.abs(E0))
+    print(f"RK4 energy drift over 2 s: {drift:.2e}")
+    assert drift < 1e-10
+    assert float(jnp.max(jnp.abs(X[:, 2:]))) > 2.0  # it did move
+    # power balance at a few states, with input
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = jnp.asarray(rng.uniform(-3, 3, 4))
+        tau = float(rng.uniform(-2, 2))
+        _, dE = jax.jvp(lambda x: helpers.acrobot_lagrangian_energy(x, mp), (x,),
+                        (acrobot.continuous_dynamics(x, jnp.array([tau]), mp),))
+        np.testing.assert_allclose(float(dE), tau * float(x[3]), rtol=1e-10, atol=1e-11)
 
 
 @settings(max_examples=50, deadline=None)
@@ -36,18 +87,6 @@ def test_mass_matrix_symmetric_positive_definite(x):
     M = np.asarray(acrobot.mass_matrix(x[:2], P.model))
     np.testing.assert_array_equal(M, M.T)
     assert np.all(np.linalg.eigvalsh(M) > 0)
-
-
-def test_accelerations_solve_eq_12():
-    x = jnp.array([0.3, -1.2, 0.7, 2.0])
-    u = jnp.array([0.8])
-    qdd = acrobot.accelerations(x, u, P.model)
-    a1, a2, a3, a4, a5 = acrobot._coefficients(P.model)
-    s2 = jnp.sin(x[1])
-    c = jnp.array([-a2 * s2 * x[3] * (2 * x[2] + x[3]), a2 * s2 * x[2] ** 2])
-    e = jnp.array([a4 * jnp.sin(x[0]) + a5 * jnp.sin(x[0] + x[1]), a5 * jnp.sin(x[0] + x[1])])
-    lhs = acrobot.mass_matrix(x[:2], P.model) @ qdd + c + e
-    np.testing.assert_allclose(lhs, [0.0, 0.8], atol=1e-12)
 
 
 def test_energy_drift_is_first_order_in_dt():
@@ -101,12 +140,33 @@ def test_cold_swing_up_reaches_goal(cold_solve):
     assert float(sol.history.mu[: int(sol.iterations)].max()) == 0.0  # as in the paper
 
 
-def test_cold_swing_up_float32():
+def test_cold_swing_up_float32_matches_float64(cold_solve):
+    """The float32 solve follows the float64 one: same iterations (55) and the same optimum.
+
+    Measured: cost relative difference 4.5e-7 (about 4 eps32, eps32 = 1.19e-7: the
+    float32 sum of 1000 running costs and the 1000-step rollout each carry a few eps32),
+    max |X32 - X64| 4.3e-5 and max |U32 - U64| 8.9e-5 (the closed-loop forward passes keep
+    the per-step round-off of eps32 * |x| ~ 1e-6 from growing more than ~100x over the
+    1000 steps). The tolerances are 10-20x those: 1e-5 (~80 eps32) on the cost, 5e-4 on
+    the states and 1e-3 on the inputs (|u| <= 3.5). A solve with a different stopping point
+    is much further away: the float64 optimum at tol 1e-10 differs by 5.6e-2 in X.
+    """
+    s64 = cold_solve
     p32 = acrobot.default_params(jnp.float32)
     sol = jilqr.solve(acrobot.problem(), acrobot.x0(jnp.float32), jnp.zeros((acrobot.HORIZON, 1), jnp.float32), p32)
-    assert sol.X.dtype == jnp.float32 and sol.cost.dtype == jnp.float32
+    assert sol.X.dtype == jnp.float32 and sol.U.dtype == jnp.float32 and sol.cost.dtype == jnp.float32
     assert bool(sol.converged)
-    assert float(acrobot.position_error(sol.X[-1])) < 0.1
+    eps32 = float(jnp.finfo(jnp.float32).eps)
+    rel_cost = abs(float(sol.cost) - float(s64.cost)) / float(s64.cost)
+    dX = float(np.max(np.abs(np.asarray(sol.X, np.float64) - np.asarray(s64.X))))
+    dU = float(np.max(np.abs(np.asarray(sol.U, np.float64) - np.asarray(s64.U))))
+    print(f"float32 vs float64: iterations {int(sol.iterations)} / {int(s64.iterations)}, cost rel "
+          f"{rel_cost:.2e} ({rel_cost / eps32:.1f} eps32), max dX {dX:.2e}, max dU {dU:.2e}")
+    assert abs(int(sol.iterations) - int(s64.iterations)) <= 2
+    assert rel_cost < 1e-5
+    assert dX < 5e-4
+    assert dU < 1e-3
+    assert float(acrobot.position_error(sol.X[-1])) < 0.05
 
 
 def test_quadratic_cost_solve(cold_solve):

@@ -268,7 +268,7 @@ ACRO_N = 100
 ACRO_OPTS = jilqr.Options(tol=1e-14, max_iterations=100)
 # Reference solves for finite differences take a fixed number of full Gauss-Newton steps with
 # no line search and no stopping rule. iLQR's cost-decrease test cannot certify a KKT
-# residual below about 1e-10 (the cost is known only to round-off), too loose for a 1e-5
+# residual below about 1e-10 (the cost is known only to round-off), too loose for the 1e-8
 # check of dX/dtheta; these solves reach about 1e-15. They start near the optimum.
 EXACT = jilqr.Options(tol=-np.inf, z_min=-np.inf, alphas=(1.0,), max_iterations=20)
 
@@ -295,18 +295,25 @@ def acrobot_case():
     return polished, x0, p, grads
 
 
-def _fd_check(loss, x0, p, grad, perturb, h):
+def _fd_check(loss, x0, p, grad, perturb, h, tol):
     est = fd(lambda t: loss(*perturb(x0, p, t)), h)
     err = abs(float(est) - float(grad)) / abs(float(grad))
-    print(f"fd {float(est):.12e} grad {float(grad):.12e} rel err {err:.2e}")
-    assert err <= 1e-5
+    print(f"fd {float(est):.12e} grad {float(grad):.12e} rel err {err:.2e} (tol {tol:.0e})")
+    assert err <= tol
     return err
+
+
+# Relative errors of the fourth-order differences against the implicit gradient, measured
+# (float64, x86 CPU) with the steps below, and the tolerances: about 30-100x the measured
+# error, since the round-off part of a finite difference changes from platform to platform.
+# x0[i], step 1e-4: measured 5.3e-11, 9.9e-12, 1.3e-11, 1.4e-10.
+X0_TOL = (5e-9, 1e-9, 1e-9, 5e-9)
 
 
 @pytest.mark.parametrize("i", range(4))
 def test_acrobot_gradient_x0_vs_finite_differences(acrobot_case, i):
     loss, x0, p, (g_x0, _) = acrobot_case
-    _fd_check(loss, x0, p, g_x0[i], lambda x0, p, t: (x0.at[i].add(t), p), 1e-4)
+    _fd_check(loss, x0, p, g_x0[i], lambda x0, p, t: (x0.at[i].add(t), p), 1e-4, X0_TOL[i])
 
 
 MODEL_AND_COST = {
@@ -325,13 +332,18 @@ GRAD_OF = {
     "final_weight": lambda g: g.cost.final_weight,
     "W[1]": lambda g: g.cost.W[1],
 }
-STEP = {"m1": 1e-4, "m2": 1e-4, "state_weight": 1e-5, "input_weight": 1e-6, "final_weight": 1e-3, "W[1]": 1e-4}
+# Steps near the best of 1e-6 ... 1e-2 for each parameter; the measured errors with them were
+# m1 2.1e-10, m2 7.3e-11, state_weight 4.1e-9 (its gradient, -3.8, is small beside the loss),
+# input_weight 2.8e-10, final_weight 4.6e-10, W[1] 1.0e-10.
+STEP = {"m1": 1e-4, "m2": 1e-4, "state_weight": 1e-4, "input_weight": 1e-6, "final_weight": 1e-2, "W[1]": 1e-4}
+TOL = {"m1": 1e-8, "m2": 5e-9, "state_weight": 2e-7, "input_weight": 2e-8, "final_weight": 2e-8, "W[1]": 5e-9}
 
 
 @pytest.mark.parametrize("name", list(MODEL_AND_COST))
 def test_acrobot_gradient_masses_and_weights_vs_finite_differences(acrobot_case, name):
     loss, x0, p, (_, g_p) = acrobot_case
-    _fd_check(loss, x0, p, GRAD_OF[name](g_p), lambda x0, p, t: (x0, MODEL_AND_COST[name](p, t)), STEP[name])
+    _fd_check(loss, x0, p, GRAD_OF[name](g_p), lambda x0, p, t: (x0, MODEL_AND_COST[name](p, t)), STEP[name],
+              TOL[name])
 
 
 # ----------------------------------------------------------------------------- MPC
@@ -357,7 +369,7 @@ def test_mpc_closed_loop_gradient_vs_finite_differences():
     est = fd(lambda t: f(1.0 + t)[0][0], 1e-3)
     err = abs(float(est) - float(g)) / abs(float(g))
     print(f"MPC fd {float(est):.10e} grad {float(g):.10e} rel err {err:.2e}")
-    assert err <= 1e-5
+    assert err <= 5e-11  # measured 4.5e-13
 
 
 # ----------------------------------------------------------------------------- unsupported

@@ -82,15 +82,74 @@ def test_pendulum_mpc_reaches_goal_and_vmap_over_seeds_equals_per_seed():
         np.testing.assert_array_equal(batched.log.iterations[b], single.log.iterations)
 
 
+def _check_plant_transitions(r, plant, plant_p, model_p, steps):
+    """Every logged state is the plant's step from the previous one under the logged
+    (applied, noisy) input; returns the largest gap between the plant and the model."""
+    gap = 0.0
+    for i in range(steps):
+        x, u = r.log.x[i], r.log.u[i]
+        np.testing.assert_allclose(r.log.x[i + 1], plant(x, u, plant_p), rtol=1e-13, atol=1e-13)
+        gap = max(gap, float(jnp.max(jnp.abs(plant(x, u, plant_p) - PENDULUM.dynamics(x, u, model_p)))))
+    return gap
+
+
 def test_model_plant_mismatch_and_noise_enter_the_loop():
+    """One compiled loop (noise_std and key are traced) run four ways: the plant's mass is
+    1.2 where the model's is 1.0, with and without input noise, under two keys."""
     p = pendulum_params()
     plant_p = dict(p, mass=jnp.asarray(1.2))
-    a = jilqr.mpc.run(PENDULUM, jnp.zeros(2), jnp.zeros((30, 1)), p, options=PEND_OPTS.replace(max_steps=20))
-    b = jilqr.mpc.run(PENDULUM, jnp.zeros(2), jnp.zeros((30, 1)), p, options=PEND_OPTS.replace(max_steps=20),
-                      plant_params=plant_p)
-    assert not np.allclose(a.log.x[5], b.log.x[5])
-    # noiseless: applied input equals the plan's first input, the plant equals the model
-    np.testing.assert_allclose(a.log.x[1], PENDULUM.dynamics(a.log.x[0], a.log.u[0], p), rtol=1e-12)
+    opts = PEND_OPTS.replace(max_steps=20)
+    k0, k1 = jax.random.PRNGKey(0), jax.random.PRNGKey(1)
+
+    def run(key, noise, plant_params=plant_p):
+        return jilqr.mpc.run(PENDULUM, jnp.zeros(2), jnp.zeros((30, 1)), p, key=key, noise_std=noise,
+                             options=opts, plant_params=plant_params)
+
+    clean, clean_k1 = run(k0, 0.0), run(k1, 0.0)
+    noisy, noisy_k1 = run(k0, 0.2), run(k1, 0.2)
+    S = 20
+    assert int(clean.steps) == int(noisy.steps) == S
+    # the plant, with its own parameters, moves the state; the model would have gone elsewhere
+    for r in (clean, noisy):
+        assert _check_plant_transitions(r, PENDULUM.dynamics, plant_p, p, S) > 1e-3
+    # without noise the key is ignored
+    np.testing.assert_array_equal(clean.log.x, clean_k1.log.x)
+    # noise: the first solve is the same (same x0 and warm start), so the first applied inputs
+    # differ by the noise alone; its size is that of a 0.2-std draw, and it depends on the key
+    d0 = abs(float(noisy.log.u[0, 0] - clean.log.u[0, 0]))
+    assert 1e-6 < d0 < 1.0
+    assert not np.allclose(noisy.log.x[S], clean.log.x[S], atol=1e-3)
+    assert not np.allclose(noisy.log.x[S], noisy_k1.log.x[S], atol=1e-3)
+    # the plant mismatch alone changes the closed loop
+    matched = jilqr.mpc.run(PENDULUM, jnp.zeros(2), jnp.zeros((30, 1)), p, key=k0, noise_std=0.0,
+                            options=opts, plant_params=p)
+    assert _check_plant_transitions(matched, PENDULUM.dynamics, p, p, S) == 0.0
+    assert float(jnp.max(jnp.abs(matched.log.x[5] - clean.log.x[5]))) > 1e-3
+
+
+def pushed_pendulum(x, u, p):
+    """A plant that is not the model: the pendulum with a constant extra torque of 0.5."""
+    return PENDULUM.dynamics(x, u + 0.5, p)
+
+
+def test_plant_function_different_from_the_model():
+    """`plant=` replaces the model in the loop (with `params` when plant_params is None);
+    the plans still use the model, so they are corrected step after step."""
+    p = pendulum_params()
+    opts = PEND_OPTS.replace(max_steps=20)
+    r = jilqr.mpc.run(PENDULUM, jnp.zeros(2), jnp.zeros((30, 1)), p, options=opts, plant=pushed_pendulum)
+    plain = jilqr.mpc.run(PENDULUM, jnp.zeros(2), jnp.zeros((30, 1)), p, options=opts, plant_params=p)
+    assert int(r.steps) == 20
+    assert _check_plant_transitions(r, pushed_pendulum, p, p, 20) > 1e-3
+    assert float(jnp.max(jnp.abs(r.log.x[20] - plain.log.x[20]))) > 1e-2
+
+
+# The paper's scenario, measured (docs/reproduction.md, float64): the noiseless swing-up
+# from the zero guess reaches the goal after 1026 MPC steps; with noise 0.2 the three seeds
+# below take 1021, 1031, 1017 steps (the report's five seeds: 1032 to 1089). The loop stops
+# itself at 1500 = N + 500 steps, so every step count is checked strictly below that cap.
+MAX_STEPS = 1500
+NOISELESS_STEPS = 1026
 
 
 @pytest.fixture(scope="module")
@@ -103,20 +162,32 @@ def test_paper_scenario_reaches_goal(noiseless_swingup):
     steps = int(r.steps)
     it = np.asarray(r.log.iterations[:steps])
     print(f"noiseless swing-up: {steps} steps, first solve {int(r.first_iterations)} iterations")
+    assert OPTS.steps_for(1000) == MAX_STEPS
     assert bool(r.reached)
-    assert steps <= 1500
+    assert steps < MAX_STEPS
+    assert abs(steps - NOISELESS_STEPS) <= 10
+    assert float(r.final_error) < OPTS.goal_tol
+    # the loop stopped at the first state within goal_tol
+    errors = np.asarray(jax.vmap(acrobot.position_error)(r.log.x[:steps + 1]))
+    assert errors[steps] < OPTS.goal_tol and np.all(errors[:steps] >= OPTS.goal_tol)
     assert 45 <= int(r.first_iterations) <= 65
-    assert float(r.final_error) < 0.01
     assert np.mean(it[1:] <= 3) > 0.95  # "mostly 1 to 3 when warm"
     assert float(np.nanmax(np.asarray(r.log.mu[:steps]))) == 0.0  # mu never increases (section 3.2)
 
 
 def test_shift_warm_start_noiseless(noiseless_swingup):
-    """Without noise the shifted plan is dynamically consistent: shift == feedback."""
+    """Without noise the shifted plan is dynamically consistent and the feedback rollout of it
+    reproduces it: the literal shift and the feedback warm start give the same warm solves,
+    hence the same iterations at every step and the same closed loop (measured: states equal
+    to 9e-14)."""
+    a = noiseless_swingup
     r = jilqr.mpc.run(acrobot.problem(), X0, jnp.zeros((1000, 1)), P, options=OPTS.replace(warm_start="shift"))
     assert bool(r.reached)
-    assert abs(int(r.steps) - int(noiseless_swingup.steps)) <= 5
-    assert int(r.first_iterations) == int(noiseless_swingup.first_iterations)
+    steps = int(a.steps)
+    assert int(r.steps) == steps
+    np.testing.assert_array_equal(r.log.iterations[1:steps], a.log.iterations[1:steps])
+    np.testing.assert_allclose(r.log.x[:steps + 1], a.log.x[:steps + 1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.log.cost[1:steps], a.log.cost[1:steps], rtol=1e-10)
 
 
 def test_noise_02_feedback_warm_start_succeeds_for_several_seeds():
@@ -124,6 +195,11 @@ def test_noise_02_feedback_warm_start_succeeds_for_several_seeds():
     run = lambda k: jilqr.mpc.run(acrobot.problem(), X0, jnp.zeros((1000, 1)), P, key=k, noise_std=0.2,  # noqa: E731
                                   options=OPTS)
     r = jax.jit(jax.vmap(run))(keys)
-    print("noise 0.2 steps:", np.asarray(r.steps), "max mu:", np.nanmax(np.asarray(r.log.mu), axis=1))
+    steps = np.asarray(r.steps)
+    print("noise 0.2 steps:", steps, "max mu:", np.nanmax(np.asarray(r.log.mu), axis=1))
     assert np.all(np.asarray(r.reached))
-    assert np.all(np.asarray(r.steps) <= 1500)
+    assert np.all(np.asarray(r.final_error) < OPTS.goal_tol)
+    assert np.all(steps < MAX_STEPS)
+    assert np.all((steps >= 990) & (steps <= 1150))  # measured 1021, 1031, 1017
+    # the noise perturbs the swing-up: the three seeds do not all end at the same step
+    assert len(set(steps.tolist())) > 1
