@@ -22,6 +22,16 @@ states = st.lists(st.floats(-10.0, 10.0), min_size=4, max_size=4).map(lambda v: 
 # L = T - V, not from acrobot._coefficients or acrobot.mass_matrix.
 
 
+_lagrangian_terms = jax.jit(helpers.acrobot_lagrangian_terms)
+_lagrangian_accelerations = jax.jit(helpers.acrobot_lagrangian_accelerations)
+_lagrangian_energy = jax.jit(helpers.acrobot_lagrangian_energy)
+_accelerations = jax.jit(acrobot.accelerations)
+_continuous = jax.jit(acrobot.continuous_dynamics)
+_energy = jax.jit(acrobot.energy)
+_mass_matrix = jax.jit(acrobot.mass_matrix)
+_dynamics = jax.jit(acrobot.dynamics)
+
+
 @settings(max_examples=25, deadline=None)
 @given(x=states, u=st.floats(-5.0, 5.0))
 def test_equations_of_motion_match_lagrangian(x, u):
@@ -30,28 +40,29 @@ def test_equations_of_motion_match_lagrangian(x, u):
     6e-16 (relative) on the accelerations."""
     mp = P.model
     u = jnp.array([u])
-    M_ref, c_ref, e_ref = helpers.acrobot_lagrangian_terms(x[:2], x[2:], mp)
-    np.testing.assert_allclose(acrobot.mass_matrix(x[:2], mp), M_ref, rtol=1e-13, atol=1e-13)
-    qdd_ref = helpers.acrobot_lagrangian_accelerations(x, u, mp)
+    M_ref, c_ref, e_ref = _lagrangian_terms(x[:2], x[2:], mp)
+    np.testing.assert_allclose(_mass_matrix(x[:2], mp), M_ref, rtol=1e-13, atol=1e-13)
+    qdd_ref = _lagrangian_accelerations(x, u, mp)
     scale = 1.0 + float(jnp.max(jnp.abs(qdd_ref)))
-    np.testing.assert_allclose(acrobot.accelerations(x, u, mp), qdd_ref, rtol=0, atol=1e-12 * scale)
-    xdot = acrobot.continuous_dynamics(x, u, mp)
+    np.testing.assert_allclose(_accelerations(x, u, mp), qdd_ref, rtol=0, atol=1e-12 * scale)
+    xdot = _continuous(x, u, mp)
     np.testing.assert_array_equal(xdot[:2], x[2:])
     np.testing.assert_allclose(xdot[2:], qdd_ref, rtol=0, atol=1e-12 * scale)
     # the residual of eq. 12 with the reference c and e: M qdd + c + e = (0, tau)
-    lhs = M_ref @ acrobot.accelerations(x, u, mp) + c_ref + e_ref
+    lhs = M_ref @ _accelerations(x, u, mp) + c_ref + e_ref
     np.testing.assert_allclose(lhs, [0.0, float(u[0])], rtol=0, atol=1e-11 * scale * float(jnp.max(M_ref)))
     # the explicit Euler step of the paper
-    np.testing.assert_allclose(acrobot.dynamics(x, u, P), x + mp.dt * jnp.concatenate([x[2:], qdd_ref]),
+    np.testing.assert_allclose(_dynamics(x, u, P), x + mp.dt * jnp.concatenate([x[2:], qdd_ref]),
                                rtol=1e-13, atol=1e-12 * scale * float(mp.dt))
-    np.testing.assert_allclose(acrobot.energy(x, mp), helpers.acrobot_lagrangian_energy(x, mp),
+    np.testing.assert_allclose(_energy(x, mp), _lagrangian_energy(x, mp),
                                rtol=1e-13, atol=1e-12)
 
 
 def test_energy_is_conserved_under_fine_rk4_and_its_rate_is_the_input_power():
     """u = 0: RK4 with dt = 1e-3 over 2 s of the library's continuous dynamics keeps the
-    reference energy T + V to 1e-10 relative (measured 2e-13 from a fast, chaotic start;
-    a sign error in c or e gives O(1)). With an input, dE/dt = tau * dq2."""
+    reference energy T + V to 1e-10 relative (measured 1e-12 from a fast, chaotic start;
+    a Coriolis or gravity term inconsistent with M would not conserve it). With an input,
+    dE/dt = tau * dq2."""
     mp = P.model
     f = lambda x: acrobot.continuous_dynamics(x, jnp.zeros(1), mp)  # noqa: E731
     x0 = jnp.array([1.0, -0.5, 2.0, -3.0])
@@ -73,12 +84,96 @@ def test_energy_is_conserved_under_fine_rk4_and_its_rate_is_the_input_power():
     assert float(jnp.max(jnp.abs(X[:, 2:]))) > 2.0  # it did move
     # power balance at a few states, with input
     rng = np.random.default_rng(5)
-    for _ in range(5):
-        x = jnp.asarray(rng.uniform(-3, 3, 4))
-        tau = float(rng.uniform(-2, 2))
-        _, dE = jax.jvp(lambda x: helpers.acrobot_lagrangian_energy(x, mp), (x,),
-                        (acrobot.continuous_dynamics(x, jnp.array([tau]), mp),))
-        np.testing.assert_allclose(float(dE), tau * float(x[3]), rtol=1e-10, atol=1e-11)
+    xs = jnp.asarray(rng.uniform(-3, 3, (5, 4)))
+    taus = jnp.asarray(rng.uniform(-2, 2, (5, 1)))
+    power = jax.jit(jax.vmap(lambda x, u: jax.jvp(lambda x: helpers.acrobot_lagrangian_energy(x, mp), (x,),
+                                                  (acrobot.continuous_dynamics(x, u, mp),))[1]))
+    np.testing.assert_allclose(power(xs, taus), taus[:, 0] * xs[:, 3], rtol=1e-10, atol=1e-11)
+
+
+# --------------------------------------------------------------------------- jilqr.derivatives vs FD
+
+
+def _central_jacobian(fun, z, h):
+    """(k, d) central differences of a vector function (batched over the 2d points)."""
+    E = h * np.eye(z.size)
+    F = np.asarray(fun(jnp.asarray(np.concatenate([z + E, z - E]))))
+    d = z.size
+    return ((F[:d] - F[d:]) / (2 * h)).reshape(d, -1).T
+
+
+def _central_hessian(fun, z, h):
+    """(d, d) four-point central second differences of a scalar function's values."""
+    d = z.size
+    E = h * np.eye(d)
+    pts = [z + s * E[i] + t * E[j] for i in range(d) for j in range(d) for s, t in ((1, 1), (1, -1), (-1, 1), (-1, -1))]
+    F = np.asarray(fun(jnp.asarray(np.stack(pts)))).reshape(d, d, 4)
+    return (F[..., 0] - F[..., 1] - F[..., 2] + F[..., 3]) / (4 * h * h)
+
+
+def _away_from_wrap(x):
+    # the acrobot's costs wrap q1 - pi and q2: stay clear of their jumps at q1 = 0, q2 = pi (mod 2 pi)
+    return min(abs(np.angle(np.exp(1j * x[0]))), abs(np.angle(np.exp(1j * (x[1] - np.pi))))) > 0.05
+
+
+_derivatives = jax.jit(jilqr.derivatives, static_argnums=0)
+# Errors relative to max(1, max |ref|), measured over the three cases: first derivatives
+# (step 1e-6) at most 1.9e-10, running-cost Hessians (step 1e-4) 2.2e-9, final-cost
+# Hessians 3.9e-8 (the final weight is 100: round-off ~ eps |lf| / h^2). Tolerances ~50x.
+FIRST_TOL = 1e-8
+SECOND_TOL = 1e-7
+FINAL_SECOND_TOL = 2e-6
+DERIV_CASES = {
+    "acrobot smooth-abs": (acrobot.SMOOTH_ABS, P, 4, 1),
+    "acrobot quadratic": (acrobot.QUADRATIC, P, 4, 1),
+    "unicycle (m = 2)": (helpers.UNICYCLE, helpers.unicycle_params(), 3, 2),
+}
+
+
+@pytest.mark.parametrize("case", list(DERIV_CASES))
+def test_derivatives_match_central_differences(case):
+    """jilqr.derivatives (f_z = [f_x f_u], l_z, l_zz and their blocks, lf_x, lf_xx) along a
+    random trajectory, against central differences of the problem's functions' values."""
+    problem, p, n, m = DERIV_CASES[case]
+    rng = np.random.default_rng(3)
+    N = 3
+    X = rng.uniform(-2.5, 2.5, (N + 1, n))
+    for i in range(N + 1):
+        while not _away_from_wrap(X[i]):
+            X[i] = rng.uniform(-2.5, 2.5, n)
+    U = rng.uniform(-2.0, 2.0, (N, m))
+    d = _derivatives(problem, jnp.asarray(X), jnp.asarray(U), p)
+    assert d.f_z.shape == (N, n, n + m) and d.l_zz.shape == (N, n + m, n + m)
+    f = jax.jit(jax.vmap(lambda z: problem.dynamics(z[:n], z[n:], p)))
+    l = jax.jit(jax.vmap(lambda z: problem.running_cost(z[:n], z[n:], p)))
+    lf = jax.jit(jax.vmap(lambda x: problem.final_cost(x, p)))
+    worst = {}
+
+    def check(name, got, ref, tol):
+        """max |got - ref| <= tol * max(1, max |ref|): the round-off of a difference quotient
+        scales with the size of the function, not with each entry."""
+        got, ref = np.asarray(got), np.asarray(ref)
+        err = float(np.max(np.abs(got - ref))) / max(1.0, float(np.max(np.abs(ref))))
+        worst[name] = max(worst.get(name, 0.0), err)
+        assert err <= tol, (name, err, got, ref)
+
+    for i in range(N):
+        z = np.concatenate([X[i], U[i]])
+        J = _central_jacobian(f, z, 1e-6)
+        check("f_z", d.f_z[i], J, FIRST_TOL)
+        check("f_x, f_u", np.concatenate([d.f_x[i], d.f_u[i]], axis=1), J, FIRST_TOL)
+        g = _central_jacobian(l, z, 1e-6)[0]
+        check("l_z", d.l_z[i], g, FIRST_TOL)
+        check("l_x, l_u", np.concatenate([d.l_x[i], d.l_u[i]]), g, FIRST_TOL)
+        H = _central_hessian(l, z, 1e-4)
+        check("l_zz", d.l_zz[i], H, SECOND_TOL)
+        check("l_xx, l_uu, l_ux", np.concatenate([d.l_xx[i].ravel(), d.l_uu[i].ravel(), d.l_ux[i].ravel()]),
+              np.concatenate([H[:n, :n].ravel(), H[n:, n:].ravel(), H[n:, :n].ravel()]), SECOND_TOL)
+    check("lf_x", d.lf_x, _central_jacobian(lf, X[-1], 1e-6)[0], FIRST_TOL)
+    check("lf_xx", d.lf_xx, _central_hessian(lf, X[-1], 1e-4), FINAL_SECOND_TOL)
+    print(case, {k: f"{v:.1e}" for k, v in worst.items()})
+    if m == 2:  # the cross term makes l_ux nonzero: the packing of x and u is exercised
+        assert float(jnp.max(jnp.abs(d.l_ux))) > 1e-3
 
 
 @settings(max_examples=50, deadline=None)

@@ -11,7 +11,8 @@ import jilqr
 from jilqr._ilqr import _solve
 from jilqr._lqr import backward_pass
 
-from helpers import LQ, PENDULUM, lq_kkt_solution, pendulum_params, random_lq
+from helpers import (LQ, PENDULUM, UNICYCLE, lq_kkt_solution, pendulum_params, random_lq, single_shooting_cost,
+                     unicycle_params)
 
 ONE_STEP = jilqr.Options(max_iterations=1)
 
@@ -240,3 +241,45 @@ def test_vmapped_batch_survives_one_bad_member(pendulum):
     assert np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))
     good = jilqr.solve(problem, x0s[2], U0, p, opts)
     np.testing.assert_allclose(sol.U[2], good.U, rtol=1e-10, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- m > 1, nonlinear
+
+
+@pytest.fixture(scope="module")
+def unicycle_solution():
+    p = unicycle_params()
+    x0 = jnp.zeros(3)
+    U0 = jnp.zeros((UNI_N, 2))
+    return p, x0, jilqr.solve(UNICYCLE, x0, U0, p, jilqr.Options(tol=1e-12, max_iterations=100))
+
+
+UNI_N = 30
+
+
+def test_two_input_nonlinear_solve_matches_scipy(unicycle_solution):
+    """A unicycle (n = 3, m = 2) with a state-input cross term: iLQR against BFGS on the
+    single-shooting cost (its own lax.scan rollout, gradient by jax.grad), both from U = 0.
+
+    Measured: gradient of the single-shooting cost at iLQR's U 1.2e-8 (max abs), iLQR vs
+    BFGS U 7e-8, cost relative 3e-15. BFGS stops at 'precision loss' with gradient 3e-9:
+    both are limited by round-off in the cost (~1e-16 relative), so U agrees to the
+    sqrt-of-round-off level of a minimizer (~1e-8), not better."""
+    scipy_optimize = pytest.importorskip("scipy.optimize")
+    p, x0, sol = unicycle_solution
+    assert sol.status_name == "converged"
+    J = jax.jit(lambda u: single_shooting_cost(UNICYCLE, x0, u.reshape(UNI_N, 2), p))
+    G = jax.jit(jax.grad(lambda u: single_shooting_cost(UNICYCLE, x0, u.reshape(UNI_N, 2), p)))
+    g = np.asarray(G(sol.U.ravel()))
+    print(f"unicycle: {int(sol.iterations)} iterations, |grad| at iLQR's U {np.max(np.abs(g)):.1e}")
+    assert np.max(np.abs(g)) < 1e-6
+    np.testing.assert_allclose(float(J(sol.U.ravel())), float(sol.cost), rtol=1e-13)
+    ref = scipy_optimize.minimize(lambda u: float(J(u)), np.zeros(2 * UNI_N), jac=lambda u: np.asarray(G(u)),
+                                  method="BFGS", options=dict(gtol=1e-10, maxiter=2000))
+    assert np.max(np.abs(ref.jac)) < 1e-7
+    print(f"BFGS: {ref.nit} iterations, |U - U_bfgs| {np.max(np.abs(ref.x.reshape(UNI_N, 2) - sol.U)):.1e}")
+    np.testing.assert_allclose(sol.U, ref.x.reshape(UNI_N, 2), rtol=0, atol=2e-6)
+    np.testing.assert_allclose(float(sol.cost), ref.fun, rtol=1e-11)
+    # both inputs are used, and the goal is nearly reached
+    assert float(jnp.min(jnp.max(jnp.abs(sol.U), axis=0))) > 0.1
+    assert float(jnp.max(jnp.abs(sol.X[-1] - p["goal"]))) < 0.1
