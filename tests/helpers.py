@@ -228,11 +228,11 @@ def riccati_gains(problem, X, U, params):
     X, U = np.asarray(X), np.asarray(U)
     N, m = U.shape
     n = X.shape[1]
-    fx = jax.jacfwd(problem.dynamics, argnums=0)
-    fu = jax.jacfwd(problem.dynamics, argnums=1)
-    lx = jax.grad(problem.running_cost, argnums=0)
-    lu = jax.grad(problem.running_cost, argnums=1)
-    H = jax.hessian(problem.running_cost, argnums=(0, 1))
+    fx = jax.jit(jax.jacfwd(problem.dynamics, argnums=0))
+    fu = jax.jit(jax.jacfwd(problem.dynamics, argnums=1))
+    lx = jax.jit(jax.grad(problem.running_cost, argnums=0))
+    lu = jax.jit(jax.grad(problem.running_cost, argnums=1))
+    H = jax.jit(jax.hessian(problem.running_cost, argnums=(0, 1)))
     Vx = np.asarray(jax.grad(problem.final_cost)(X[-1], params))
     Vxx = np.asarray(jax.hessian(problem.final_cost)(X[-1], params))
     K = np.zeros((N, m, n))

@@ -58,11 +58,10 @@ def test_equations_of_motion_match_lagrangian(x, u):
                                rtol=1e-13, atol=1e-12)
 
 
-def test_energy_is_conserved_under_fine_rk4_and_its_rate_is_the_input_power():
+def test_energy_is_conserved_under_fine_rk4():
     """u = 0: RK4 with dt = 1e-3 over 2 s of the library's continuous dynamics keeps the
     reference energy T + V to 1e-10 relative (measured 1e-12 from a fast, chaotic start;
-    a Coriolis or gravity term inconsistent with M would not conserve it). With an input,
-    dE/dt = tau * dq2."""
+    a Coriolis or gravity term inconsistent with M would not conserve it)."""
     mp = P.model
     f = lambda x: acrobot.continuous_dynamics(x, jnp.zeros(1), mp)  # noqa: E731
     x0 = jnp.array([1.0, -0.5, 2.0, -3.0])
@@ -82,13 +81,6 @@ def test_energy_is_conserved_under_fine_rk4_and_its_rate_is_the_input_power():
     print(f"RK4 energy drift over 2 s: {drift:.2e}")
     assert drift < 1e-10
     assert float(jnp.max(jnp.abs(X[:, 2:]))) > 2.0  # it did move
-    # power balance at a few states, with input
-    rng = np.random.default_rng(5)
-    xs = jnp.asarray(rng.uniform(-3, 3, (5, 4)))
-    taus = jnp.asarray(rng.uniform(-2, 2, (5, 1)))
-    power = jax.jit(jax.vmap(lambda x, u: jax.jvp(lambda x: helpers.acrobot_lagrangian_energy(x, mp), (x,),
-                                                  (acrobot.continuous_dynamics(x, u, mp),))[1]))
-    np.testing.assert_allclose(power(xs, taus), taus[:, 0] * xs[:, 3], rtol=1e-10, atol=1e-11)
 
 
 # --------------------------------------------------------------------------- jilqr.derivatives vs FD

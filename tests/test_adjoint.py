@@ -235,6 +235,9 @@ def test_implicit_and_unrolled_agree_on_pendulum(pendulum):
     assert sol.status_name == "converged"
     g_x0, g_U0, g_p = jax.grad(lambda x0, U0, p: pend_loss(x0, U0, p, W, jilqr.UnrolledAdjoint())[0],
                                argnums=(0, 1, 2))(x0, U0, p)
+    rel = max(float(np.max(np.abs(a - b) / (np.abs(b) + 1e-9)))
+              for a, b in zip(jax.tree.leaves(g_imp), jax.tree.leaves((g_x0, g_p))))
+    print(f"implicit vs unrolled: max rel diff {rel:.1e}")
     for a, b in zip(jax.tree.leaves(g_imp), jax.tree.leaves((g_x0, g_p))):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-9)
     # unrolled: U0 enters only through the finite iteration, and only barely

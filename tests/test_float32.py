@@ -39,10 +39,13 @@ SCRIPT = textwrap.dedent(f"""
     from helpers import PENDULUM, pendulum_params
 
     p = pendulum_params(jnp.float32)
-    U0 = np.zeros(({N}, 1))  # numpy float64 inputs: the solver works in the default dtype
+    U0 = np.zeros(({N}, 1))  # numpy float64: the solver works in the default dtype
     opts = jilqr.Options(max_iterations=100)
-    sol = jilqr.solve(PENDULUM, np.array({X0}), U0, p, opts)
-    grad = jax.grad(lambda x0: jilqr.solve(PENDULUM, x0, U0, p, opts).cost)(jnp.asarray({X0}))
+    def cost(x0):
+        sol = jilqr.solve(PENDULUM, x0, U0, p, opts)
+        return sol.cost, sol
+
+    (_, sol), grad = jax.value_and_grad(cost, has_aux=True)(jnp.asarray({X0}))
     mpc = jilqr.mpc.run(PENDULUM, jnp.asarray({X0}), U0, p, options=jilqr.MPCOptions(max_steps=5))
     out = dict(
         x64_at_start=x64_at_start,
@@ -65,8 +68,11 @@ def _float64_run():
     p = pendulum_params(jnp.float64)
     U0 = jnp.zeros((N, 1))
     x0 = jnp.asarray(X0)
-    sol = jilqr.solve(PENDULUM, x0, U0, p, OPTS)
-    grad = jax.grad(lambda x0: jilqr.solve(PENDULUM, x0, U0, p, OPTS).cost)(x0)
+    def cost(x0):
+        sol = jilqr.solve(PENDULUM, x0, U0, p, OPTS)
+        return sol.cost, sol
+
+    (_, sol), grad = jax.value_and_grad(cost, has_aux=True)(x0)
     mpc = jilqr.mpc.run(PENDULUM, x0, U0, p, options=MPC_OPTS)
     return sol, grad, mpc
 
