@@ -75,12 +75,13 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("line_search", ["parallel", "staged"])
-@pytest.mark.parametrize("case", list(CASES))
+# The staged line search differs from the parallel one only with several alphas.
+CASE_IDS = [(c, "parallel") for c in CASES] + [(c, "staged") for c in CASES if len(CASES[c][2]) > 1]
+
+
+@pytest.mark.parametrize("case, line_search", CASE_IDS, ids=[f"{c} ({ls})" for c, ls in CASE_IDS])
 def test_acceptance_decisions_of_z_min_and_accept_tol(case, line_search):
     u0, w, alphas, z_min, accept_tol, full_step_accepted = CASES[case]
-    if line_search == "staged" and len(alphas) == 1:
-        pytest.skip("one alpha: the staged search is the parallel one")
     ok, alpha, u_new, actual, expected, z = reference_line_search(u0, w, alphas, z_min, accept_tol)
     if full_step_accepted is not None:  # the documented expectation, beside the formula
         assert ok == full_step_accepted and (not ok or alpha == 1.0)
