@@ -361,7 +361,7 @@ def test_mpc_closed_loop_gradient_vs_finite_differences():
     opts = jilqr.MPCOptions(solver=EXACT)
 
     def final_error(mass):
-        r = jilqr.mpc.rollout_fixed(PENDULUM, jnp.array([0.3, 0.0]), jnp.zeros((15, 1)), dict(p, mass=mass),
+        r = jilqr.mpc.run_fixed(PENDULUM, jnp.array([0.3, 0.0]), jnp.zeros((15, 1)), dict(p, mass=mass),
                                     steps=4, options=opts, plant_params=plant_p)
         x = r.log.x[-1]
         return jnp.sum((x - jnp.array([jnp.pi, 0.0])) ** 2), r

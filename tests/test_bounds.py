@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 import jilqr
 from jilqr._boxqp import box_qp
-from jilqr._lqr import backward_pass
+from jilqr import backward_pass
 
 from helpers import LQ, PENDULUM, pendulum_params, random_lq
 

@@ -55,14 +55,14 @@ def test_chunked_equals_unchunked_and_loop_does_not_recompile():
     p = pendulum_params()
     key = jax.random.PRNGKey(3)
     full = jilqr.mpc.run(PENDULUM, jnp.zeros(2), jnp.zeros((30, 1)), p, key=key, noise_std=0.1, options=PEND_OPTS)
-    before = jilqr.mpc.loop_advance._cache_size()
+    before = jilqr._mpc.loop_advance._cache_size()
     calls = []
     chunked = jilqr.mpc.run_chunked(
         PENDULUM, jnp.zeros(2), jnp.zeros((30, 1)), p, key=key, noise_std=0.1, options=PEND_OPTS,
         chunk=7, callback=lambda d, t: calls.append(d),
     )
     assert len(calls) >= 2
-    assert jilqr.mpc.loop_advance._cache_size() - before <= 1  # one compile for all chunks
+    assert jilqr._mpc.loop_advance._cache_size() - before <= 1  # one compile for all chunks
     assert int(full.steps) == int(chunked.steps)
     for a, b in zip(jax.tree.leaves(full.log), jax.tree.leaves(chunked.log)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

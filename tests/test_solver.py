@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 import jilqr
 from jilqr._ilqr import _solve
-from jilqr._lqr import backward_pass
+from jilqr import backward_pass
 
 from helpers import (LQ, PENDULUM, UNICYCLE, lq_kkt_solution, pendulum_params, random_lq, single_shooting_cost,
                      unicycle_params)
