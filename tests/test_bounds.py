@@ -365,7 +365,8 @@ def test_exact_hessian_backward_pass_at_a_stationary_point():
     @functools.partial(jax.jit, static_argnames="general")
     def passes(X, U, general):
         d = jilqr.derivatives(PENDULUM, X, U, p)
-        second = (dynamics_curvature(PENDULUM, p, 2), jnp.concatenate([X[:-1], U], axis=1))
+        second = (dynamics_curvature(PENDULUM, p, 2),
+                  (jnp.concatenate([X[:-1], U], axis=1), jnp.arange(U.shape[0], dtype=jnp.int32)))
         return (backward_pass(d, 0.0, second_order=second, general=general, unroll=1),
                 backward_pass(d, 0.0, unroll=1), kkt_factor(PENDULUM, X, U, p))
 
