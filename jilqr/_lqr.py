@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from ._boxqp import BoxGains, BoxQPOptions, ScalarBoxGains
+from ._parallel_lqr import sweep_parallel
 from ._problem import Derivatives
 from ._riccati import CholeskyGains, ScalarGains, sweep
 
@@ -46,7 +47,8 @@ def gain_solver(m: int, bounded: bool, general: bool | None = None, qp: BoxQPOpt
 
 def backward_pass(d: Derivatives, mu, *, bounds=None, general: bool | None = None,
                   second_order: tuple[Callable, object] | None = None,
-                  qp: BoxQPOptions = BoxQPOptions(), unroll: int = 8) -> BackwardPass:
+                  qp: BoxQPOptions = BoxQPOptions(), unroll: int = 8,
+                  method: str = "sequential") -> BackwardPass:
     """Run the backward pass with state-space regularization mu (eq. 6).
 
     Gains come from the regularized Q~_uu, Q~_ux; V_x, V_xx are updated with the
@@ -58,11 +60,29 @@ def backward_pass(d: Derivatives, mu, *, bounds=None, general: bool | None = Non
       general (Cholesky / box QP) path.
     - `second_order`: ``(fn, xs)`` with ``fn(V_x, xs_i) -> (n+m, n+m)``, the exact term
       added to the stage Hessian (DDP); ``None`` is Gauss-Newton.
+    - `method`: ``"sequential"`` (one `lax.scan`) or ``"parallel"`` (associative scan over
+      conditional value functions, `_parallel_lqr`): equal at mu = 0; for mu > 0 the
+      parallel pass takes V from the unregularized problem and applies mu to the gains only.
+      It needs l_uu positive definite and supports neither `bounds` nor `second_order`.
     """
     n = d.n
     m = d.f_z.shape[-1] - n
+    if method not in ("sequential", "parallel"):
+        raise ValueError(f"method must be 'sequential' or 'parallel', got {method!r}")
     solver = gain_solver(m, bounds is not None, general, qp)
     G = jnp.sum(d.f_u[..., :, :, None] * d.f_z[..., :, None, :], axis=-3)  # f_u^T F, (N, m, n+m)
+    if method == "parallel":
+        if bounds is not None:
+            raise NotImplementedError(
+                "the parallel backward pass does not support input bounds: the box-QP gains make each "
+                "stage's value update depend on its active set, which has no affine-quadratic "
+                "element; use the sequential backward pass with bounds")
+        if second_order is not None:
+            raise NotImplementedError(
+                "the parallel backward pass does not support hessian='exact': the exact term depends "
+                "on V'_x inside the recursion; use the sequential backward pass")
+        r = sweep_parallel(d.f_z, d.l_z, d.l_zz, d.lf_x, d.lf_xx, solver, G=G, mu=mu)
+        return BackwardPass(K=r.K, k=r.k, dV1=r.dV1, dV2=r.dV2, ok=r.ok)
     fn, so_xs = (None, None) if second_order is None else second_order
     r = sweep(d.f_z, d.l_z, d.l_zz, d.lf_x, d.lf_xx, solver, G=G, mu=mu, solver_xs=bounds,
               second_order=fn, second_order_xs=so_xs, unroll=unroll)
