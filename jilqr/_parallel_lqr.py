@@ -115,21 +115,41 @@ def stage_elements(F, L, H):
     return e, ok
 
 
+def small_inverse(A):
+    """Inverse of a batch of small (..., n, n) matrices: Gauss-Jordan with partial pivoting,
+    unrolled over the static n in elementwise operations (on CPU a batched LAPACK LU and its
+    triangular solves cost several times more for n = 4). A singular matrix gives inf/nan."""
+    n = A.shape[-1]
+    rows = jnp.arange(n)
+    aug = jnp.concatenate([A, jnp.broadcast_to(jnp.eye(n, dtype=A.dtype), A.shape)], axis=-1)
+    for k in range(n):
+        col = jnp.where(rows >= k, jnp.abs(aug[..., :, k]), -1.0)
+        p = jnp.argmax(col, axis=-1)
+        at_p = (rows == p[..., None])[..., None]  # (..., n, 1)
+        row_p = jnp.sum(jnp.where(at_p, aug, 0.0), axis=-2)
+        row_k = aug[..., k, :]
+        aug = jnp.where(at_p, row_k[..., None, :], aug)  # row p <- row k (then row k <- row p)
+        row_p = row_p / row_p[..., k:k + 1]
+        factor = jnp.where(rows == k, 0.0, aug[..., :, k])
+        aug = aug - factor[..., :, None] * row_p[..., None, :]
+        aug = jnp.where((rows == k)[:, None], row_p[..., None, :], aug)
+    return aug[..., n:]
+
+
 def combine(e1: Element, e2: Element) -> Element:
     """e1 (segment i -> j) then e2 (segment j -> k): the element of segment i -> k."""
     n = e1.A.shape[-1]
     I = jnp.eye(n, dtype=e1.A.dtype)
-    lu = jax.scipy.linalg.lu_factor(I + _mm(e1.C, e2.J))
-    rhs = jnp.concatenate([e1.A, (e1.b + _mv(e1.C, e2.eta))[..., None], _mm(e1.C, _T(e2.A))], axis=-1)
-    sol = jax.scipy.linalg.lu_solve(lu, rhs)  # M [A1, b1 + C1 eta2, C1 A2^T]
-    MA, Mb, MCA = sol[..., :n], sol[..., n], sol[..., n + 1:]
-    Mt_v = jax.scipy.linalg.lu_solve(lu, (e2.eta - _mv(e2.J, e1.b))[..., None], trans=1)[..., 0]  # M^T (eta2 - J2 b1)
+    M = small_inverse(I + _mm(e1.C, e2.J))
+    MA = _mm(M, e1.A)
+    J2MA = _mm(e2.J, MA)
+    A2M = _mm(e2.A, M)
     return Element(
         A=_mm(e2.A, MA),
-        b=_mv(e2.A, Mb) + e2.b,
-        C=_sym(_mm(e2.A, MCA) + e2.C),
-        eta=e1.eta + _mv(_T(e1.A), Mt_v),
-        J=_sym(e1.J + _mm(_T(e1.A), _mm(e2.J, MA))),
+        b=_mv(A2M, e1.b + _mv(e1.C, e2.eta)) + e2.b,
+        C=_sym(_mm(_mm(A2M, e1.C), _T(e2.A)) + e2.C),
+        eta=e1.eta + _mv(_T(MA), e2.eta - _mv(e2.J, e1.b)),  # A1^T M^T (eta2 - J2 b1)
+        J=_sym(e1.J + _mm(_T(e1.A), J2MA)),
     )
 
 
