@@ -107,7 +107,14 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         if options.hessian == "exact":
             second = (dynamics_curvature(problem, params, n),
                       (jnp.concatenate([c.X[:-1], c.U], axis=1), stage_times(t0, N)))
-        bp = backward_pass(derivs, c.mu, bounds=dbounds, second_order=second, qp=options.qp)
+        sequential = lambda: backward_pass(derivs, c.mu, bounds=dbounds, second_order=second, qp=options.qp)  # noqa: E731
+        if options.backward_pass == "parallel":  # exact only at mu = 0: else the sequential pass
+            if bounds is not None:
+                raise NotImplementedError("backward_pass='parallel' does not support input bounds (the box-QP "
+                                          "gains have no parallel form); use backward_pass='sequential'")
+            bp = jax.lax.cond(c.mu == 0, lambda: backward_pass(derivs, c.mu, method="parallel"), sequential)
+        else:
+            bp = sequential()
         expected_full = -(bp.dV1 + bp.dV2)
 
         def rejected():

@@ -63,7 +63,9 @@ def backward_pass(d: Derivatives, mu, *, bounds=None, general: bool | None = Non
     - `method`: ``"sequential"`` (one `lax.scan`) or ``"parallel"`` (associative scan over
       conditional value functions, `_parallel_lqr`): equal at mu = 0; for mu > 0 the
       parallel pass takes V from the unregularized problem and applies mu to the gains only.
-      It needs l_uu positive definite and supports neither `bounds` nor `second_order`.
+      Where it fails (ok False: some l_uu not positive definite, a nonconvex segment,
+      some Q_uu not positive definite) the sequential pass is run instead and decides.
+      It supports neither `bounds` nor `second_order` (NotImplementedError).
     """
     n = d.n
     m = d.f_z.shape[-1] - n
@@ -82,7 +84,10 @@ def backward_pass(d: Derivatives, mu, *, bounds=None, general: bool | None = Non
                 "the parallel backward pass does not support hessian='exact': the exact term depends "
                 "on V'_x inside the recursion; use the sequential backward pass")
         r = sweep_parallel(d.f_z, d.l_z, d.l_zz, d.lf_x, d.lf_xx, solver, G=G, mu=mu)
-        return BackwardPass(K=r.K, k=r.k, dV1=r.dV1, dV2=r.dV2, ok=r.ok)
+        par = BackwardPass(K=r.K, k=r.k, dV1=r.dV1, dV2=r.dV2, ok=r.ok)
+        # Where the parallel pass fails (an l_uu that is not PD, a nonconvex segment, a
+        # Q_uu that is not PD), the sequential pass decides: same ok, same gains.
+        return jax.lax.cond(r.ok, lambda: par, lambda: backward_pass(d, mu, general=general, unroll=unroll))
     fn, so_xs = (None, None) if second_order is None else second_order
     r = sweep(d.f_z, d.l_z, d.l_zz, d.lf_x, d.lf_xx, solver, G=G, mu=mu, solver_xs=bounds,
               second_order=fn, second_order_xs=so_xs, unroll=unroll)

@@ -35,6 +35,13 @@ class Options:
       as in the paper, trajax and Crocoddyl) or ``"exact"`` (DDP: adds V'_x . f_zz to Q_xx,
       Q_uu and Q_ux, computed as the Hessian in z of the scalar V'_x^T f(x, u)).
     - `qp`: `BoxQPOptions` of the projected-Newton box QP used with input bounds and m > 1.
+    - `backward_pass`: ``"sequential"`` (default: one `lax.scan` over the horizon, the
+      faster one on CPU at every N measured, benchmarks/RESULTS.md) or ``"parallel"``
+      (an associative scan over conditional value functions, depth O(log N), meant for
+      GPUs). The parallel pass equals the sequential one at mu = 0 and is used only while
+      mu == 0; iterations with mu > 0 run the sequential pass (the regularized value update
+      has no parallel form, `jilqr._parallel_lqr`). It needs l_uu positive definite and
+      does not support input bounds or ``hessian="exact"`` (NotImplementedError).
     """
 
     max_iterations: int = 200
@@ -49,6 +56,7 @@ class Options:
     line_search: str = "parallel"
     hessian: str = "gauss-newton"
     qp: BoxQPOptions = BoxQPOptions()
+    backward_pass: str = "sequential"
 
     def __post_init__(self):
         object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
@@ -62,6 +70,11 @@ class Options:
             raise ValueError(f"line_search must be 'parallel' or 'staged', got {self.line_search!r}")
         if self.hessian not in ("gauss-newton", "exact"):
             raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
+        if self.backward_pass not in ("sequential", "parallel"):
+            raise ValueError(f"backward_pass must be 'sequential' or 'parallel', got {self.backward_pass!r}")
+        if self.backward_pass == "parallel" and self.hessian == "exact":
+            raise NotImplementedError("backward_pass='parallel' does not support hessian='exact' (the exact "
+                                      "term depends on V'_x inside the recursion); use backward_pass='sequential'")
         if not isinstance(self.qp, BoxQPOptions):
             raise TypeError(f"qp must be a jilqr.BoxQPOptions, got {type(self.qp).__name__}")
         if self.delta_0 <= 1:
