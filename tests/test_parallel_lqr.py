@@ -55,7 +55,8 @@ def passes(d, mu=0.0):
         def run(d, mu):
             G = jnp.einsum("tnm,tnz->tmz", d.f_u, d.f_z)
             raw = sweep_parallel(d.f_z, d.l_z, d.l_zz, d.lf_x, d.lf_xx, gain_solver(m, False), G=G, mu=mu)
-            return backward_pass(d, mu), raw, backward_pass(d, mu, method="parallel")
+            # unroll=1: the same results, a faster compile
+            return backward_pass(d, mu, unroll=1), raw, backward_pass(d, mu, method="parallel", unroll=1)
 
         _PASSES[key] = jax.jit(run)
     return _PASSES[key](d, jnp.asarray(mu, d.f_z.dtype))
