@@ -217,13 +217,22 @@ def test_unsupported_combinations_raise():
 
 
 def test_solve_with_the_parallel_pass_matches_the_sequential_one():
+    """End to end: the same iterations, cost and gains as the sequential pass, from mu = 0
+    (mu stays 0: the parallel pass is the one compared) and from mu = 1 (iterate falls back
+    to the sequential pass while mu > 0). `solve_from` takes mu traced: one compile each."""
     p = pendulum_params()
-    x0, U0 = jnp.zeros(2), jnp.zeros((30, 1))
-    a = jilqr.solve(PENDULUM, x0, U0, p, jilqr.Options())
-    b = jilqr.solve(PENDULUM, x0, U0, p, jilqr.Options(backward_pass="parallel"))
-    assert a.status_name == "converged" and int(a.iterations) > 3
-    assert np.all(np.asarray(a.history.mu)[: int(a.iterations)] == 0.0)  # the pass compared is the parallel one
-    assert int(a.iterations) == int(b.iterations)
-    np.testing.assert_allclose(b.cost, a.cost, rtol=1e-10)
-    np.testing.assert_allclose(b.U, a.U, rtol=1e-8, atol=1e-10)
-    np.testing.assert_allclose(b.K, a.K, rtol=1e-8, atol=1e-10)
+    U0 = jnp.zeros((30, 1))
+    X0, _ = jilqr.rollout(PENDULUM, jnp.zeros(2), U0, p)
+    seq, par = jilqr.Options(), jilqr.Options(backward_pass="parallel")
+    for mu in (0.0, 1.0):
+        a = jilqr.solve_from(PENDULUM, X0, U0, p, seq, mu=mu)
+        b = jilqr.solve_from(PENDULUM, X0, U0, p, par, mu=mu)
+        assert a.status_name == "converged" and int(a.iterations) > 3
+        if mu == 0.0:
+            assert np.all(np.asarray(a.history.mu)[: int(a.iterations)] == 0.0)
+        else:
+            assert np.any(np.asarray(a.history.mu)[: int(a.iterations)] > 0.0)
+        assert int(a.iterations) == int(b.iterations)
+        np.testing.assert_allclose(b.cost, a.cost, rtol=1e-10)
+        np.testing.assert_allclose(b.U, a.U, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(b.K, a.K, rtol=1e-8, atol=1e-10)
