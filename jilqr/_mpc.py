@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from typing import Callable, NamedTuple
 
 import jax
@@ -54,8 +55,18 @@ class MPCOptions:
     - `overwrite_first_input`: the paper's pseudo-code also sets the first input of the
       shifted plan to the input just applied; off by default (see docs/reproduction.md).
     - `max_steps`: cap on MPC steps (the paper: horizon + 500; ``None`` means that).
-    - `goal_tol`: stop when ``error_fn(x) < goal_tol`` (0.01 in the paper).
-    - `error_fn`: x -> scalar distance to the goal; ``None`` never stops early.
+    - `goal_error`: the goal test, ``(x, params) -> scalar`` distance of the plant state x
+      (n,) to the goal, called inside the loop with the `params` the MPC was given (the
+      model's, not `plant_params`), so a goal read from params (e.g. ``params.cost.x_des``)
+      moves the test with it; traced values, no recompilation. Every system of
+      `jilqr.systems` offers one: ``goal_error=system.goal_error``. ``None`` (default): no
+      goal test, the loop runs to ``max_steps`` and `reached` stays False (`jilqr.sweep`
+      refuses that).
+    - `goal_tol`: the goal counts as reached when ``goal_error(x, params) < goal_tol``
+      (0.01 in the paper).
+    - `error_fn`: deprecated: ``x -> scalar``, a goal test that cannot see params (a goal
+      hard-coded in it ignores a changed ``params.cost.x_des``). Still works, with a
+      `DeprecationWarning`; use `goal_error`. At most one of the two may be set.
     """
 
     solver: Options = Options.paper(line_search="staged")
@@ -65,8 +76,18 @@ class MPCOptions:
     max_steps: int | None = None
     goal_tol: float = 0.01
     error_fn: Callable | None = None
+    goal_error: Callable | None = None
 
     def __post_init__(self):
+        if self.error_fn is not None:
+            if self.goal_error is not None:
+                raise ValueError("MPCOptions: give goal_error (x, params) or the deprecated error_fn (x), not both")
+            _deprecation.warn("MPCOptions(error_fn=...) (a goal test x -> scalar that cannot see params)",
+                              "MPCOptions(goal_error=...), a function (x, params) -> scalar, e.g. "
+                              "system.goal_error", stacklevel=4)
+        for name in ("error_fn", "goal_error"):
+            if getattr(self, name) is not None and not callable(getattr(self, name)):
+                raise TypeError(f"MPCOptions.{name} must be callable or None, got {type(getattr(self, name)).__name__}")
         if self.warm_start not in ("feedback", "shift"):
             raise ValueError(f"warm_start must be 'feedback' or 'shift', got {self.warm_start!r}")
         if self.feedback_gains not in ("fresh", "shifted", "none"):
@@ -77,7 +98,31 @@ class MPCOptions:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
 
     def replace(self, **changes) -> "MPCOptions":
+        if self.error_fn is not None and "error_fn" not in changes:
+            # the deprecated error_fn was warned about when these options were made
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                return dataclasses.replace(self, **changes)
         return dataclasses.replace(self, **changes)
+
+    @property
+    def has_goal(self) -> bool:
+        """Whether the loop has a goal test (`goal_error`, or the deprecated `error_fn`)."""
+        return self.goal_error is not None or self.error_fn is not None
+
+    def goal_distance(self, x, params):
+        """The goal test's distance of x to the goal (NaN without a goal test), in the
+        dtype of x. Traceable."""
+        if self.goal_error is not None:
+            err, name = self.goal_error(x, params), "goal_error(x, params)"
+        elif self.error_fn is not None:
+            err, name = self.error_fn(x), "error_fn(x)"
+        else:
+            return jnp.asarray(jnp.nan, x.dtype)
+        err = jnp.asarray(err)
+        if err.shape != ():
+            raise ValueError(f"MPCOptions.{name} must return a scalar, got shape {err.shape}")
+        return err.astype(x.dtype)
 
     def steps_for(self, horizon: int) -> int:
         return horizon + 500 if self.max_steps is None else self.max_steps
@@ -235,8 +280,9 @@ class MPCResult(NamedTuple):
 
     - `log`: the padded `MPCLog`.
     - `steps`: number of MPC steps run.
-    - `reached`: whether ``error_fn(x) < goal_tol`` was reached.
-    - `final_error`: ``error_fn`` of the final state (NaN without error_fn).
+    - `reached`: whether ``goal_error(x, params) < goal_tol`` was reached (always False
+      without a goal test).
+    - `final_error`: the goal test's distance of the final state (NaN without one).
     - `first_iterations`: iLQR iterations of the first (cold) solve.
     - `state`: the final `MPCState`.
     """
@@ -258,10 +304,12 @@ class MPCResult(NamedTuple):
         return self.log.u[: int(self.steps)]
 
 
-def _error(options: MPCOptions, x):
-    if options.error_fn is None:
-        return jnp.asarray(jnp.nan, x.dtype)
-    return options.error_fn(x)
+def _error(options: MPCOptions, x, params):
+    return options.goal_distance(x, params)
+
+
+def _reached(options: MPCOptions, err):
+    return err < options.goal_tol if options.has_goal else jnp.array(False)
 
 
 def _loop_init(problem, x0, U_init, params, options: MPCOptions, bounds=None) -> LoopCarry:
@@ -271,8 +319,8 @@ def _loop_init(problem, x0, U_init, params, options: MPCOptions, bounds=None) ->
     n = x0.shape[0]
     dtype = x0.dtype
     state = init_state(problem, x0, U_init, params)
-    err = _error(options, x0)
-    reached = err < options.goal_tol if options.error_fn is not None else jnp.array(False)
+    err = _error(options, x0, params)
+    reached = _reached(options, err)
     nan = functools.partial(jnp.full, dtype=dtype, fill_value=jnp.nan)
     log = MPCLog(
         x=nan((S + 1, n)).at[0].set(x0),
@@ -307,8 +355,8 @@ def _loop_advance(problem, carry: LoopCarry, stop_at, params, key, noise_std, op
             cost=log.cost.at[i].set(info.cost),
             status=log.status.at[i].set(info.status),
         )
-        err = _error(options, info.x)
-        reached = (err < options.goal_tol) if options.error_fn is not None else jnp.array(False)
+        err = _error(options, info.x, params)
+        reached = _reached(options, err)
         finite = jnp.all(jnp.isfinite(info.x))
         done = reached | (i + 1 >= S) | ~finite
         return LoopCarry(state, i + 1, done, reached, err, log)
@@ -351,7 +399,7 @@ def _as_inputs(problem, x0, U_init, noise_std, key):
 
 def _raise_if_failed(result: MPCResult, options: MPCOptions, fn: str) -> None:
     """``throw=True``: raise `SolveError` when the closed loop failed: its plant state became
-    non-finite, or (with an `error_fn`) it did not reach the goal."""
+    non-finite, or (with a goal test) it did not reach the goal."""
     if is_traced(result.steps):
         raise ValueError(THROW_TRACED.format(fn=fn))
     steps = int(result.steps)
@@ -360,7 +408,7 @@ def _raise_if_failed(result: MPCResult, options: MPCOptions, fn: str) -> None:
     solve_msg = f"; last solve: {Status.message(last)}" if last is not None else ""
     if not np.all(np.isfinite(x_last)):
         why = f"the plant state became non-finite at MPC step {steps}"
-    elif options.error_fn is not None and not bool(result.reached):
+    elif options.has_goal and not bool(result.reached):
         why = (f"the closed loop did not reach the goal in {steps} MPC steps (final error "
                f"{float(result.final_error):.4g}, goal_tol {options.goal_tol})")
     else:
@@ -385,8 +433,10 @@ def run(problem: Problem, x0, U0, params=None, *, key=None, noise_std=0.0,
     `bounds=(lower, upper)` limits the inputs (each broadcasting to (N, m), +-inf free; see
     `step`): every plan is optimized under them and the applied input saturates at them.
 
-    Stops when ``options.error_fn(x) < options.goal_tol`` or after
-    ``options.steps_for(N)`` steps. `key` seeds the input noise of std `noise_std`
+    Stops when ``options.goal_error(x, params) < options.goal_tol`` (the goal test sees
+    this call's `params`, e.g. their ``cost.x_des``) or after ``options.steps_for(N)``
+    steps; without a goal test (``goal_error=None``, the default) it always runs
+    ``options.steps_for(N)`` steps and `reached` is False. `key` seeds the input noise of std `noise_std`
     (a traced value: sweeps over it do not recompile); it is required when `noise_std`
     is nonzero or traced (`ValueError` otherwise). The plant defaults to the model
     (`problem.dynamics` with `params`). Jittable and vmappable over x0, U0, params,
@@ -399,7 +449,7 @@ def run(problem: Problem, x0, U0, params=None, *, key=None, noise_std=0.0,
     rollouts. `Options()` keeps the plain algorithm for one-off and vmapped solves.
 
     `throw=True` raises `jilqr.SolveError` when the plant state became non-finite or, with
-    an ``options.error_fn``, the goal was not reached; eager calls only (under `jit` /
+    a goal test, the goal was not reached; eager calls only (under `jit` /
     `vmap` it raises `ValueError`). The old keyword ``U_init=`` still works, with a
     `DeprecationWarning`.
     """
@@ -459,8 +509,8 @@ def _rollout_fixed(problem, x0, U_init, params, steps, key, noise_std, options, 
     x = jnp.concatenate([x0[None], info.x], axis=0)
     log = MPCLog(x=x, u=info.u, iterations=info.iterations, mu=info.mu, alpha=info.alpha, cost=info.cost,
                  status=info.status)
-    errors = jax.vmap(functools.partial(_error, options))(x)
-    reached = jnp.any(errors < options.goal_tol) if options.error_fn is not None else jnp.array(False)
+    errors = jax.vmap(lambda xi: _error(options, xi, params))(x)
+    reached = jnp.any(_reached(options, errors))
     return MPCResult(log=log, steps=jnp.asarray(steps, jnp.int32), reached=reached, final_error=errors[-1],
                      first_iterations=info.iterations[0], state=state)
 

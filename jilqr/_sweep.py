@@ -263,14 +263,31 @@ def summarize(stats: SeedStats) -> dict:
     }
 
 
+def _is_labelled(init) -> bool:
+    return isinstance(init, tuple) and len(init) == 2 and isinstance(init[0], str)
+
+
 def init_labels(inits) -> tuple:
-    """Names of initial guesses: the string itself, ``"array<j>"`` for an array."""
-    return tuple(init if isinstance(init, str) else f"array{j}" for j, init in enumerate(inits))
+    """Names of initial guesses: the string itself, the label of a ``(label, array)`` pair,
+    ``"array<j>"`` for an array."""
+    return tuple(init if isinstance(init, str) else init[0] if _is_labelled(init) else f"array{j}"
+                 for j, init in enumerate(inits))
+
+
+def _require_goal(options: MPCOptions, fn: str) -> None:
+    if not options.has_goal:
+        raise ValueError(
+            f"{fn}: the MPCOptions have no goal test (goal_error is None), so no closed loop can "
+            f"reach the goal and every success rate would be 0 %; pass "
+            f"MPCOptions(goal_error=..., goal_tol=...), e.g. goal_error=system.goal_error, "
+            f"goal_tol=system.goal_tol for a system of jilqr.systems")
 
 
 def _init_table(inits, horizon, m, dtype):
     table = []
     for init in inits:
+        if _is_labelled(init):
+            init = init[1]
         if isinstance(init, str):
             if horizon is None:
                 raise ValueError("horizon is required for named initial guesses")
@@ -294,8 +311,10 @@ def run_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *,
 
     `U_table`: (I, N, m) initial input sequences. `devices` (default: all) > 1 shards the
     batch over a 1-D mesh; the batch is padded to a multiple of their number. `bounds`:
-    input limits, as `jilqr.mpc.run`.
+    input limits, as `jilqr.mpc.run`. Raises `ValueError` when `options` have no goal
+    test, as `sweep`.
     """
+    _require_goal(options, "jilqr.run_batch")
     mesh = _mesh(devices)
     args, batched = _batch_inputs(mesh, x0, U_table, params, plant_params, seeds, noise_stds, init_index, bounds)
     out = _run_batch(problem, *args, *batched, options=options, plant=plant, mesh=mesh)
@@ -329,6 +348,7 @@ def compile_batch(problem, x0, U_table, params, seeds, noise_stds, init_index, *
 
     For timing: the compilation happens here, so the returned function's wall time is the
     run alone. Same arguments as `run_batch`."""
+    _require_goal(options, "jilqr.compile_batch")
     mesh = _mesh(devices)
     B = len(seeds)
     args, batched = _batch_inputs(mesh, x0, U_table, params, plant_params, seeds, noise_stds, init_index, bounds)
@@ -353,13 +373,17 @@ def sweep(problem, x0, params=None, *, seeds: Sequence[int], noise_stds: Sequenc
     - `seeds`: S distinct ints; seed s uses ``jax.random.PRNGKey(s)``.
     - `noise_stds`: K input-noise stds.
     - `inits`: I initial guesses: ``"zero"``, ``"sine"``, ``"square"`` (these need
-      `horizon` and `m`) or (N, m) arrays.
+      `horizon` and `m`, the number of inputs: default 1, pass ``system.m``), (N, m)
+      arrays, or ``(label, array)`` pairs (e.g. ``("system", system.initial_inputs(N,
+      params))``), labelled so in the result.
     - `batch`: closed loops per jitted call. `devices`: as `run_batch`.
     - `load_batch(b)`: returns the stored `SeedStats` of batch b, or None to compute it
       (for resuming). `on_batch(b, plan, stats)`: called after each computed batch.
 
-    Returns a `SweepResult` whose `stats` have shape (K, I, S).
+    Returns a `SweepResult` whose `stats` have shape (K, I, S). Raises `ValueError` when
+    `options` have no goal test (``goal_error``): the success rate would be 0 %.
     """
+    _require_goal(options, "jilqr.sweep")
     x0 = jnp.asarray(x0)
     labels, U_table = _init_table(inits, horizon, m, x0.dtype)
     seeds = tuple(int(s) for s in seeds)
