@@ -1,4 +1,6 @@
-"""`jilqr sweep`: a resumable noise-robustness sweep of the acrobot swing-up.
+"""`jilqr sweep`: a resumable noise-robustness sweep of a system's closed loop
+(``--system NAME``, any system of `jilqr.systems` with an MPC task; the paper's swing-up
+by default).
 
 The output directory holds
 
@@ -159,10 +161,12 @@ def describe_options(options) -> dict:
 
 
 def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds, inits, horizon,
-                 options, batch: int, devices=None, progress: bool = True, after_batch=None, bounds=None):
+                 options, batch: int, devices=None, progress: bool = True, after_batch=None, bounds=None,
+                 m: int = 1):
     """Run (or resume) a sweep into `out`: `args` (plain JSON values) go into the manifest
     beside the plan; finished batches are loaded, the others computed and saved one by
-    one. `after_batch(b)` is called after each saved batch. Returns the `SweepResult`."""
+    one. `after_batch(b)` is called after each saved batch. `inits`, `m`: as `jilqr.sweep`.
+    Returns the `SweepResult`."""
     import jax
 
     from ._progress import ProgressBar
@@ -230,7 +234,7 @@ def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds
     bar.update(0, plan.n_batches, "batches")
     try:
         result = sweep(problem, x0, params, seeds=plan.seeds, noise_stds=plan.noise_stds, inits=inits,
-                       horizon=horizon, options=options, batch=plan.batch, devices=devices,
+                       horizon=horizon, m=m, options=options, batch=plan.batch, devices=devices,
                        load_batch=load, on_batch=on_batch, bounds=bounds)
     finally:
         bar.close()
@@ -307,22 +311,26 @@ def _save_figures(out, figs):
 
 
 def write_seed_figures(out, problem, x0, params, *, seed, noise_std, init, horizon, options, dt,
-                       bounds=None) -> dict:
+                       bounds=None, m: int = 1, system=None) -> dict:
     """The paper's Figures 5 and 6 for one seed: the noisy closed loop (states and input)
-    and its difference to the noiseless one."""
+    and its difference to the noiseless one. `init`: a name, an array or a (label, array)
+    pair, as `jilqr.sweep`; `system` (optional) labels the plots."""
     from . import plot
-    from ._sweep import single_run
+    from ._sweep import init_labels, single_run
 
-    kw = dict(init=init, horizon=horizon, options=options, bounds=bounds)
+    kw = dict(init=init, horizon=horizon, m=m, options=options, bounds=bounds)
     noisy = single_run(problem, x0, params, seed=seed, noise_std=noise_std, **kw)
     clean = single_run(problem, x0, params, seed=seed, noise_std=0.0, **kw)
     X, U, X0, U0 = noisy.X, noisy.U, clean.X, clean.U
-    title = f"seed {seed}, input noise std {noise_std:g}, init {init}"
+    label = init_labels([init])[0]
+    name = f"{system.name}, " if system is not None else ""
+    title = f"{name}seed {seed}, input noise std {noise_std:g}, init {label}"
     _save_figures(out, {
-        "fig5_noisy_run.png": plot.noisy_run(X, U, dt, X0, U0, title=f"Figure 5: {title}"),
-        "fig6_difference.png": plot.state_difference(X, X0, dt, title=f"Figure 6: noisy minus noiseless, {title}"),
+        "fig5_noisy_run.png": plot.noisy_run(X, U, dt, X0, U0, title=f"Figure 5: {title}", system=system),
+        "fig6_difference.png": plot.state_difference(X, X0, dt, title=f"Figure 6: noisy minus noiseless, {title}",
+                                                     system=system),
     })
-    return {"seed": seed, "noise_std": noise_std, "init": init, "steps": int(noisy.steps),
+    return {"seed": seed, "noise_std": noise_std, "init": label, "steps": int(noisy.steps),
             "reached": bool(noisy.reached), "noiseless_steps": int(clean.steps)}
 
 
@@ -337,21 +345,40 @@ def _floats(text):
 
 
 def _inits(text):
+    from .cli import INITS
+
     inits = [v.strip() for v in text.split(",") if v.strip()]
-    bad = [v for v in inits if v not in ("zero", "sine", "square")]
+    bad = [v for v in inits if v not in INITS]
     if bad or not inits:
-        raise SystemExit(f"--init: expected a comma-separated subset of zero,sine,square, got {text!r}")
+        raise SystemExit(f"--init: expected a comma-separated subset of {','.join(INITS)}, got {text!r}")
     return inits
 
 
-def _result_args(args) -> dict:
+def _initial_guesses(s, text, N, params, dtype):
+    """(labels, inits for `jilqr.sweep`): names stay names, the system's own guess becomes a
+    ("system", array) pair; no --init is the system's guess, labelled "zero" when it is all
+    zeros (as `jilqr swingup`)."""
+    from . import cli
+
+    if text is None:
+        label, U = cli.initial_inputs(s, None, N, params, dtype)
+        return [label], [label if label == "zero" else (label, U)]
+    labels, inits = [], []
+    for name in _inits(text):
+        cli.check_init(s, name)
+        labels.append(name)
+        inits.append((name, cli.initial_inputs(s, name, N, params, dtype)[1]) if name == "system" else name)
+    return labels, inits
+
+
+def _result_args(args, system, cost, horizon, init_labels) -> dict:
     """The arguments that define the results (and so go into the manifest)."""
     return {
-        "system": "acrobot", "seeds": args.seeds, "seed_start": args.seed_start,
-        "noise_std": _floats(args.noise_std), "init": _inits(args.init), "batch": args.batch,
-        "horizon": args.horizon, "max_steps": args.max_steps, "float32": args.float32,
+        "system": system, "seeds": args.seeds, "seed_start": args.seed_start,
+        "noise_std": _floats(args.noise_std), "init": list(init_labels), "batch": args.batch,
+        "horizon": horizon, "max_steps": args.max_steps, "float32": args.float32,
         "warm_start": args.warm_start, "feedback_gains": args.feedback_gains,
-        "line_search": args.line_search, "cost": args.cost, "u_max": args.u_max,
+        "line_search": args.line_search, "cost": cost, "u_max": args.u_max,
     }
 
 
@@ -365,29 +392,28 @@ def _cmd_sweep(args):
         jax.distributed.initialize(**{k: v for k, v in given.items() if v is not None})
     import jax.numpy as jnp
 
-    import jilqr
-    from jilqr.systems import acrobot
+    from . import cli
 
-    result_args = _result_args(args)
+    s = cli.get_system(args.system, closed_loop=True)
+    cost, problem = cli.get_problem(s, args.cost)
+    horizon = cli.get_horizon(args.horizon, s.mpc.horizon)
+    max_steps = cli.get_max_steps(s, args.max_steps, horizon)
+    bounds = cli.get_bounds(args.u_max)
     if args.seeds < 1 or args.batch < 1:
         print("jilqr sweep: error: --seeds and --batch must be >= 1", file=sys.stderr)
         return 2
     dtype = jnp.float32 if args.float32 else jnp.float64
-    params = acrobot.default_params(dtype)
-    problem = acrobot.problem(args.cost)
-    x0 = acrobot.x0(dtype)
-    options = jilqr.MPCOptions(warm_start=args.warm_start, error_fn=acrobot.position_error,
-                               max_steps=args.max_steps)
-    options = options.replace(
-        feedback_gains=args.feedback_gains or options.feedback_gains,
-        solver=options.solver.replace(line_search=args.line_search or options.solver.line_search))
+    params = s.default_params(dtype)
+    x0 = s.initial_state(dtype)
+    labels, inits = _initial_guesses(s, args.init, horizon, params, dtype)
+    result_args = _result_args(args, s.name, cost, horizon, labels)
+    options = cli.mpc_options(s, warm_start=args.warm_start, max_steps=max_steps,
+                              feedback_gains=args.feedback_gains, line_search=args.line_search)
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
-    bounds = None if args.u_max is None else (-args.u_max, args.u_max)
     noise_stds = result_args["noise_std"]
-    inits = result_args["init"]
     n_dev = len(jax.devices())
     if not args.quiet:
-        print(f"jilqr sweep: {len(noise_stds)} noise stds x {len(inits)} inits x {len(seeds)} seeds, "
+        print(f"jilqr sweep: {s.name}, {len(noise_stds)} noise stds x {len(inits)} inits x {len(seeds)} seeds, "
               f"batch {args.batch}, {n_dev} device{'s' * (n_dev > 1)} ({jax.devices()[0].platform}), "
               f"{jnp.dtype(dtype).name}, into {args.out}/", file=sys.stderr)
     # A running batch is one XLA call that Python cannot interrupt: the first Ctrl-C stops
@@ -408,8 +434,8 @@ def _cmd_sweep(args):
     t = time.perf_counter()
     try:
         result = sweep_to_dir(args.out, result_args, problem, x0, params, seeds=seeds, noise_stds=noise_stds,
-                              inits=inits, horizon=args.horizon, options=options, batch=args.batch,
-                              progress=not args.quiet, after_batch=after_batch, bounds=bounds)
+                              inits=inits, horizon=horizon, options=options, batch=args.batch,
+                              progress=not args.quiet, after_batch=after_batch, bounds=bounds, m=s.m)
     except SweepDirError as e:
         print(f"jilqr sweep: error: {e}", file=sys.stderr)
         return 2
@@ -430,8 +456,8 @@ def _cmd_sweep(args):
             fig_noise = 0.2 if 0.2 in noise_stds else max(noise_stds)
         extra["figure_run"] = write_seed_figures(
             args.out, problem, x0, params, seed=seeds[0] if args.figure_seed is None else args.figure_seed,
-            noise_std=fig_noise, init=inits[0], horizon=args.horizon, options=options, dt=float(params.model.dt),
-            bounds=bounds)
+            noise_std=fig_noise, init=inits[0], horizon=horizon, options=options, dt=float(params.model.dt),
+            bounds=bounds, m=s.m, system=s)
     _, md = write_report(args.out, result, result_args, extra)
     print(md)
     print(f"computed {len(result.computed)} of {-(-result.stats.steps.size // args.batch)} batches in {wall:.1f} s; "
@@ -440,25 +466,33 @@ def _cmd_sweep(args):
 
 
 def register(sub):
+    from .cli import DEFAULT_SYSTEM
+
     sp = sub.add_parser("sweep", help="noise-robustness sweep over seeds (resumable)",
-                        description="Closed-loop swing-up for many seeds, noise stds and initial guesses, "
+                        description="A system's closed loop for many seeds, noise stds and initial guesses, "
                                     "vmapped in batches (sharded over all JAX devices). Rerun the same "
                                     "command on the same --out to resume.")
+    sp.add_argument("--system", default=DEFAULT_SYSTEM,
+                    help=f"a system of jilqr.systems with an MPC task (`jilqr systems`; default {DEFAULT_SYSTEM})")
     sp.add_argument("--seeds", type=int, default=100, help="number of seeds")
     sp.add_argument("--seed-start", type=int, default=0, help="first seed (seeds are consecutive)")
     sp.add_argument("--noise-std", default="0.2", help="comma-separated input-noise stds, e.g. 0,0.1,0.2")
-    sp.add_argument("--init", default="zero", help="comma-separated initial guesses from zero,sine,square")
+    sp.add_argument("--init", default=None,
+                    help="comma-separated initial guesses from system,zero,sine,square (default: the system's "
+                         "own; sine and square only for one-input systems)")
     sp.add_argument("--batch", type=int, default=64, help="closed loops per vmapped call")
-    sp.add_argument("--horizon", type=int, default=1000, help="MPC horizon N (paper: 1000)")
-    sp.add_argument("--max-steps", type=int, default=None, help="cap on MPC steps (default: horizon + 500)")
+    sp.add_argument("--horizon", type=int, default=None, help="MPC horizon N (default: the system's; paper: 1000)")
+    sp.add_argument("--max-steps", type=int, default=None,
+                    help="cap on MPC steps (default: horizon + the system's budget past its MPC horizon; paper: horizon + 500)")
     sp.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     sp.add_argument("--warm-start", choices=("feedback", "shift"), default="feedback")
     sp.add_argument("--feedback-gains", choices=("shifted", "fresh", "none"), default=None,
                     help="gains of the feedback warm start (default: MPCOptions' default)")
     sp.add_argument("--line-search", choices=("staged", "parallel"), default=None,
                     help="line search of each step's iLQR (default: MPCOptions' default)")
-    sp.add_argument("--cost", choices=("smooth-abs", "quadratic"), default="smooth-abs")
-    sp.add_argument("--u-max", type=float, default=None, help="input limit |u| <= U_MAX (default: unlimited)")
+    sp.add_argument("--cost", default=None, help="the system's problem (default: its first; `jilqr systems`)")
+    sp.add_argument("--u-max", type=float, default=None,
+                    help="input limit |u_i| <= U_MAX on every input (default: unlimited)")
     sp.add_argument("--out", required=True, help="output directory (resumable)")
     sp.add_argument("--figure-seed", type=int, default=None, help="seed of Figures 5 and 6 (default: the first)")
     sp.add_argument("--figure-noise", type=float, default=None,

@@ -1,4 +1,12 @@
-"""The `jilqr` command line: `jilqr swingup`, `jilqr solve`."""
+"""The `jilqr` command line: `jilqr swingup`, `jilqr solve`, `jilqr sweep`, `jilqr systems`.
+
+Every command takes ``--system NAME`` (a name of `jilqr.systems`, default the paper's
+system); the system gives the problem, parameters, initial state, goal test, labels and
+drawing. `swingup` and `sweep` need a closed-loop task (``System.mpc``); `solve` works for
+every system. A flag that does not apply to the chosen system is an error (exit status 2)
+that says why, e.g. ``--cost`` naming a problem the system does not have, or
+``--init sine`` for a system with several inputs.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +16,15 @@ import os
 import sys
 import time
 
+DEFAULT_SYSTEM = "acrobot"
+# The paper's numbers, printed beside ours for its system (section 3.3).
+PAPER_REFERENCE = {"first_iterations": 55, "mpc_steps": 1175}
+INITS = ("system", "zero", "sine", "square")
+
+
+class CLIError(Exception):
+    """A flag that does not apply, or a bad value: printed as ``jilqr CMD: error: ...``."""
+
 
 def _setup_jax(float32: bool):
     import jax
@@ -15,32 +32,156 @@ def _setup_jax(float32: bool):
     jax.config.update("jax_enable_x64", not float32)
 
 
+# ----------------------------------------------------------------------------- shared by the commands
+
+
+def get_system(name: str, *, closed_loop: bool = False):
+    """The system called `name`; with `closed_loop`, one that has an MPC task."""
+    import jilqr.systems
+
+    try:
+        s = jilqr.systems.get(name)
+    except KeyError as e:
+        raise CLIError(f"--system {name}: {e.args[0]}") from None
+    if closed_loop and s.mpc is None:
+        with_mpc = [n for n in jilqr.systems.names() if jilqr.systems.get(n).mpc is not None]
+        raise CLIError(
+            f"--system {s.name}: this system has no closed-loop task (its System.mpc is None), so there is "
+            f"nothing to swing up or sweep; systems with one: {', '.join(with_mpc)}. "
+            f"`jilqr solve --system {s.name}` solves it open loop")
+    return s
+
+
+def get_problem(s, cost: str | None):
+    """(name, Problem): `cost`, or the system's default problem when None."""
+    if cost is None:
+        return s.problem_names[0], s.problem()
+    if cost not in s.problem_names:
+        raise CLIError(f"--cost {cost}: system {s.name!r} has no such problem; it has: {', '.join(s.problem_names)}")
+    return cost, s.problem(cost)
+
+
+def get_horizon(value, default: int) -> int:
+    N = default if value is None else value
+    if N < 1:
+        raise CLIError(f"--horizon must be >= 1, got {N}")
+    return N
+
+
+def check_init(s, init: str) -> None:
+    if init in ("sine", "square") and s.m > 1:
+        raise CLIError(
+            f"--init {init}: the paper's {init} guess is a unit-amplitude wave on one input; system "
+            f"{s.name!r} has {s.m} inputs ({', '.join(s.input_labels)}): use --init system (its own guess) "
+            f"or --init zero")
+    if init not in INITS:
+        raise CLIError(f"--init: expected one of {', '.join(INITS)}, got {init!r}")
+
+
+def initial_inputs(s, init: str | None, N: int, params, dtype):
+    """(label, (N, m) array). ``None`` is the system's own guess, labelled ``"zero"`` when
+    it is all zeros (the same guess as ``--init zero``) and ``"system"`` otherwise."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jilqr
+
+    if init is None or init == "system":
+        U = jnp.asarray(s.initial_inputs(N, params), dtype)
+        label = "zero" if init is None and not np.any(np.asarray(U)) else "system"
+        return label, U
+    check_init(s, init)
+    return init, jilqr.mpc.initial_guess(init, N, s.m, dtype)
+
+
+def get_max_steps(s, value, N: int) -> int:
+    """`value`, or the system's budget shifted with the horizon: N + (max_steps - horizon)
+    of its `MPCSetup` (the paper's system: N + 500)."""
+    if value is not None:
+        if value < 1:
+            raise CLIError(f"--max-steps must be >= 1, got {value}")
+        return value
+    return N + max(1, s.mpc.max_steps - s.mpc.horizon)
+
+
+def get_bounds(u_max):
+    if u_max is None:
+        return None
+    if not u_max > 0:
+        raise CLIError(f"--u-max must be > 0, got {u_max}")
+    return (-u_max, u_max)
+
+
+def mpc_options(s, *, warm_start, max_steps, feedback_gains=None, line_search=None):
+    import jilqr
+
+    options = jilqr.MPCOptions(warm_start=warm_start, goal_error=s.goal_error, goal_tol=s.goal_tol,
+                               max_steps=max_steps)
+    return options.replace(
+        feedback_gains=feedback_gains or options.feedback_gains,
+        solver=options.solver.replace(line_search=line_search or options.solver.line_search))
+
+
+def _paper(s, text: str) -> str:
+    return f" (paper: {text})" if s.name == DEFAULT_SYSTEM else ""
+
+
+# ----------------------------------------------------------------------------- commands
+
+
+def _cmd_systems(args):
+    import jilqr.systems
+
+    rows = [("name", "n", "m", "problems", "closed loop (N, max steps)", "description")]
+    for name, n, m, description in jilqr.systems.describe():
+        s = jilqr.systems.get(name)
+        loop = f"{s.mpc.horizon}, {s.mpc.max_steps}" if s.mpc is not None else "-"
+        rows.append((name, str(n), str(m), ", ".join(s.problem_names), loop, description))
+    widths = [max(len(r[j]) for r in rows) for j in range(len(rows[0]) - 1)]
+    for r in rows:
+        print("  ".join(v.ljust(w) for v, w in zip(r, widths)) + "  " + r[-1])
+    print(f"\n`jilqr swingup --system NAME` and `jilqr sweep --system NAME` need a closed loop; "
+          f"`jilqr solve --system NAME` works for all (default: {DEFAULT_SYSTEM}).")
+    return 0
+
+
 def _cmd_solve(args):
     _setup_jax(args.float32)
     import jax.numpy as jnp
 
     import jilqr
-    from jilqr.systems import acrobot
 
+    s = get_system(args.system)
+    cost, problem = get_problem(s, args.cost)
+    N = get_horizon(args.horizon, s.horizon)
+    bounds = get_bounds(args.u_max)
     dtype = jnp.float32 if args.float32 else jnp.float64
-    p = acrobot.default_params(dtype)
-    U0 = jilqr.mpc.initial_guess(args.init, args.horizon, 1, dtype)
-    problem = acrobot.problem(args.cost)
+    p = s.default_params(dtype)
+    init, U0 = initial_inputs(s, args.init, N, p, dtype)
+    x0 = s.initial_state(dtype)
+
+    def solve():
+        sol = jilqr.solve(problem, x0, U0, p, jilqr.Options.paper(), bounds=bounds)
+        sol.cost.block_until_ready()
+        return sol
+
     t = time.perf_counter()
-    sol = jilqr.solve(problem, acrobot.x0(dtype), U0, p, jilqr.Options.paper())
-    sol.cost.block_until_ready()
+    solve()
     first = time.perf_counter() - t
     t = time.perf_counter()
-    sol = jilqr.solve(problem, acrobot.x0(dtype), U0, p, jilqr.Options.paper())
-    sol.cost.block_until_ready()
+    sol = solve()
     run = time.perf_counter() - t
-    print(f"cold acrobot solve ({args.cost}, init {args.init}, N={args.horizon}, {jnp.dtype(dtype).name})")
+    its = int(sol.iterations)
+    err = float(s.goal_error(sol.X[-1], p))
+    limit = f", |u| <= {args.u_max:g}" if bounds is not None else ""
+    print(f"cold {s.name} solve ({cost}, init {init}, N={N}{limit}, {jnp.dtype(dtype).name})")
     print(f"  status       {sol.status_name}")
-    print(f"  iterations   {int(sol.iterations)}  (paper: 55)")
+    print(f"  iterations   {its}" + (_paper(s, "55") if cost == s.problem_names[0] and init == "zero" else ""))
     print(f"  final cost   {float(sol.cost):.6f}")
     print(f"  final state  {[round(float(v), 4) for v in sol.X[-1]]}")
-    print(f"  goal error   {float(acrobot.position_error(sol.X[-1])):.4f}")
-    print(f"  compile+run  {first:.2f} s, run {run * 1e3:.1f} ms ({run * 1e3 / int(sol.iterations):.2f} ms/iteration)")
+    print(f"  goal error   {err:.4f} (goal < {s.goal_tol:g})")
+    print(f"  compile+run  {first:.2f} s, run {run * 1e3:.1f} ms ({run * 1e3 / max(its, 1):.2f} ms/iteration)")
+    return 0
 
 
 def _cmd_swingup(args):
@@ -52,23 +193,25 @@ def _cmd_swingup(args):
     import jilqr
     from jilqr import plot
     from jilqr._progress import ProgressBar
-    from jilqr.systems import acrobot
 
+    s = get_system(args.system, closed_loop=True)
+    cost, problem = get_problem(s, args.cost)
+    N = get_horizon(args.horizon, s.mpc.horizon)
+    S = get_max_steps(s, args.max_steps, N)
+    bounds = get_bounds(args.u_max)
+    if args.chunk < 1:
+        raise CLIError(f"--chunk must be >= 1, got {args.chunk}")
     dtype = jnp.float32 if args.float32 else jnp.float64
-    p = acrobot.default_params(dtype)
-    problem = acrobot.problem(args.cost)
-    U0 = jilqr.mpc.initial_guess(args.init, args.horizon, 1, dtype)
-    x0 = acrobot.x0(dtype)
-    options = jilqr.MPCOptions(warm_start=args.warm_start, error_fn=acrobot.position_error,
-                               max_steps=args.max_steps)
-    bounds = None if args.u_max is None else (-args.u_max, args.u_max)
+    p = s.default_params(dtype)
+    init, U0 = initial_inputs(s, args.init, N, p, dtype)
+    x0 = s.initial_state(dtype)
+    options = mpc_options(s, warm_start=args.warm_start, max_steps=S)
     key = jax.random.PRNGKey(args.seed)
     noise = jnp.asarray(args.noise_std, dtype)
-    S = options.steps_for(args.horizon)
 
     # run_chunked calls back with 0 steps done once the loop is compiled, so that wall_s
     # excludes compilation.
-    bar = ProgressBar("swing-up", enabled=not args.quiet)
+    bar = ProgressBar(f"{s.name} closed loop", enabled=not args.quiet)
     t = time.perf_counter()
     started = []
 
@@ -92,9 +235,10 @@ def _cmd_swingup(args):
     U = np.asarray(result.log.u[:steps])
     dt = float(p.model.dt)
     summary = {
+        "system": s.name,
         "scenario": {
-            "init": args.init, "cost": args.cost, "noise_std": args.noise_std, "seed": args.seed,
-            "warm_start": args.warm_start, "horizon": args.horizon, "dtype": jnp.dtype(dtype).name,
+            "init": init, "cost": cost, "noise_std": args.noise_std, "seed": args.seed,
+            "warm_start": args.warm_start, "horizon": N, "dtype": jnp.dtype(dtype).name,
             "max_steps": S,
         },
         "u_max": args.u_max,
@@ -103,41 +247,48 @@ def _cmd_swingup(args):
         "reached": bool(result.reached),
         "iterations_per_step": [int(v) for v in iters],
         "mean_warm_iterations": float(iters[1:].mean()) if steps > 1 else None,
-        "max_mu": float(np.nanmax(np.asarray(result.log.mu[:steps]))),
-        "max_abs_u": float(np.max(np.abs(U))),
+        "max_mu": float(np.nanmax(np.asarray(result.log.mu[:steps]))) if steps else None,
+        "max_abs_u": float(np.max(np.abs(U))) if steps else None,
         "final_error": float(result.final_error),
         "compile_s": compile_s,
         "wall_s": wall_s,
         "sim_time_s": steps * dt,
-        "realtime_factor": steps * dt / wall_s,
+        "realtime_factor": steps * dt / wall_s if wall_s > 0 else None,
         "ms_per_mpc_step": 1e3 * wall_s / max(steps, 1),
     }
-    print(f"swing-up: {'reached the goal' if summary['reached'] else 'did NOT reach the goal'} "
-          f"in {steps} MPC steps ({summary['sim_time_s']:.2f} s simulated; paper: 1175)")
-    print(f"  first solve iterations  {summary['first_iterations']} (paper: 55)")
+    reached = "reached the goal" if summary["reached"] else "did NOT reach the goal"
+    print(f"{s.name} closed loop: {reached} in {steps} MPC steps ({summary['sim_time_s']:.2f} s simulated"
+          f"{'; paper: ' + str(PAPER_REFERENCE['mpc_steps']) if s.name == DEFAULT_SYSTEM else ''})")
+    print(f"  first solve iterations  {summary['first_iterations']}{_paper(s, str(PAPER_REFERENCE['first_iterations']))}")
     if steps > 1:
         counts = np.bincount(iters[1:])
         hist = ", ".join(f"{k}: {c}" for k, c in enumerate(counts) if c)
         print(f"  warm iterations/step    mean {summary['mean_warm_iterations']:.2f}, max {int(iters[1:].max())} ({hist})")
-    print(f"  final error             {summary['final_error']:.4f} (goal < {options.goal_tol})")
-    print(f"  max mu                  {summary['max_mu']:.3g}")
-    print(f"  max |u|                 {summary['max_abs_u']:.3f}")
+    print(f"  final error             {summary['final_error']:.4f} (goal < {options.goal_tol:g})")
+    if steps:
+        print(f"  max mu                  {summary['max_mu']:.3g}")
+        print(f"  max |u|                 {summary['max_abs_u']:.3f}")
     print(f"  compile                 {compile_s:.2f} s")
-    print(f"  closed loop             {wall_s:.2f} s wall, {summary['ms_per_mpc_step']:.2f} ms/step, "
-          f"{summary['realtime_factor']:.2f}x real time")
+    rtf = f"{summary['realtime_factor']:.2f}x real time" if summary["realtime_factor"] is not None else ""
+    print(f"  closed loop             {wall_s:.2f} s wall, {summary['ms_per_mpc_step']:.2f} ms/step, {rtf}")
 
     if args.out:
         os.makedirs(args.out, exist_ok=True)
         figs = {
-            "fig1_snapshots.png": plot.acrobot_snapshots(X, every=max(1, steps // 30)),
-            "fig2_states.png": plot.states(X, dt),
-            "fig3_input.png": plot.inputs(U, dt),
+            "fig1_snapshots.png": plot.snapshots(s, X, p, every=max(1, steps // 30),
+                                                 title=f"{s.name} under MPC"),
+            "fig2_states.png": plot.states(X, dt, title=f"{s.name}: states", system=s),
+            "fig3_input.png": plot.inputs(U, dt, title=f"{s.name}: applied inputs", system=s),
             "iterations.png": plot.iterations(iters),
         }
+        import matplotlib.pyplot as plt
+
         for name, fig in figs.items():
             fig.savefig(os.path.join(args.out, name), dpi=110)
+            plt.close(fig)
         if args.animate:
-            plot.animate(X, os.path.join(args.out, "swingup.gif"), dt)
+            plot.animate(X, os.path.join(args.out, "swingup.gif"), dt, every=max(1, steps // 100), system=s,
+                         params=p)
         print(f"  figures in {args.out}/")
     if args.json:
         d = os.path.dirname(args.json)
@@ -150,19 +301,28 @@ def _cmd_swingup(args):
 
 
 def _common(sp):
-    sp.add_argument("--init", choices=("zero", "sine", "square"), default="zero", help="initial input guess")
-    sp.add_argument("--cost", choices=("smooth-abs", "quadratic"), default="smooth-abs")
-    sp.add_argument("--horizon", type=int, default=1000, help="MPC horizon N (paper: 1000)")
+    sp.add_argument("--system", default=DEFAULT_SYSTEM,
+                    help=f"a system of jilqr.systems (`jilqr systems` lists them; default {DEFAULT_SYSTEM})")
+    sp.add_argument("--init", choices=INITS, default=None,
+                    help="initial input guess: the system's own (default), zero, or the paper's unit sine / "
+                         "square wave (one-input systems)")
+    sp.add_argument("--cost", default=None,
+                    help="the system's problem, e.g. smooth-abs or quadratic (default: its first; see `jilqr systems`)")
+    sp.add_argument("--horizon", type=int, default=None,
+                    help="horizon N (default: the system's; its MPC horizon for swingup and sweep)")
     sp.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     sp.add_argument("--u-max", type=float, default=None,
-                    help="input limit: optimize under |u| <= U_MAX (default: unlimited)")
+                    help="input limit: optimize under |u_i| <= U_MAX for every input (default: unlimited)")
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="jilqr", description="iLQR / MPC acrobot swing-up (Tassa et al. 2012)")
+    parser = argparse.ArgumentParser(
+        prog="jilqr",
+        description=f"iLQR / MPC for the systems of jilqr.systems (default {DEFAULT_SYSTEM}: the swing-up of "
+                    f"Tassa et al. 2012)")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    sp = sub.add_parser("swingup", help="the paper's closed-loop MPC swing-up")
+    sp = sub.add_parser("swingup", help="the closed-loop MPC task of a system (the paper's swing-up by default)")
     _common(sp)
     sp.add_argument("--noise-std", type=float, default=0.0, help="std of Gaussian input noise")
     sp.add_argument("--seed", type=int, default=0)
@@ -171,20 +331,28 @@ def main(argv=None) -> int:
     sp.add_argument("--json", default=None, help="file for the JSON summary")
     sp.add_argument("--animate", action="store_true", help="also write swingup.gif into --out")
     sp.add_argument("--chunk", type=int, default=50, help="MPC steps between progress updates")
-    sp.add_argument("--max-steps", type=int, default=None, help="cap on MPC steps (default: horizon + 500)")
+    sp.add_argument("--max-steps", type=int, default=None,
+                    help="cap on MPC steps (default: horizon + the system's budget past its MPC horizon; paper: horizon + 500)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_swingup)
 
-    sp = sub.add_parser("solve", help="one cold iLQR solve of the acrobot swing-up")
+    sp = sub.add_parser("solve", help="one cold iLQR solve of a system's problem")
     _common(sp)
     sp.set_defaults(func=_cmd_solve)
 
-    from . import _sweep_cli  # noqa: F401  (registers `jilqr sweep` when present)
+    sp = sub.add_parser("systems", help="list the systems")
+    sp.set_defaults(func=_cmd_systems)
+
+    from . import _sweep_cli
 
     _sweep_cli.register(sub)
 
     args = parser.parse_args(argv)
-    return args.func(args) or 0
+    try:
+        return args.func(args) or 0
+    except CLIError as e:
+        print(f"jilqr {args.command}: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

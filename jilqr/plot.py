@@ -1,7 +1,11 @@
-"""Figures of the paper (1, 2, 3, 5, 6), iteration plots and an animation, with matplotlib.
+"""Figures of the paper (1, 2, 3, 5, 6) for any system, iteration plots and an animation,
+with matplotlib.
 
-Every function takes plain arrays and returns a `matplotlib.figure.Figure`; nothing here
-runs the solver.
+Every function takes plain arrays and returns a `matplotlib.figure.Figure` (`animate`
+writes a file); nothing here runs the solver. Labels, goals and drawings come from the
+caller or from a `jilqr.systems.System` passed as ``system=``: its `state_labels`,
+`input_labels`, `x_goal` and `draw(ax, x, params, *, alpha, color)`. Without one, states
+are labelled ``x0, x1, ...`` and inputs ``u0, u1, ...``.
 """
 
 from __future__ import annotations
@@ -23,64 +27,136 @@ def _plt():
     return plt
 
 
-def _links(X, l1=1.0, l2=0.5):
-    X = np.asarray(X)
-    q1, q2 = X[:, 0], X[:, 1]
-    elbow = np.stack([l1 * np.sin(q1), -l1 * np.cos(q1)], -1)
-    tip = elbow + np.stack([l2 * np.sin(q1 + q2), -l2 * np.cos(q1 + q2)], -1)
-    return elbow, tip
+def _labels(labels, n: int, prefix: str, system_labels=None) -> tuple:
+    if labels is None:
+        labels = system_labels
+    if labels is None:
+        return tuple(f"{prefix}{j}" for j in range(n))
+    if isinstance(labels, str):
+        labels = (labels,)
+    labels = tuple(labels)
+    if len(labels) < n:
+        raise ValueError(f"got {len(labels)} labels for {n} columns: {labels}")
+    return labels
 
 
-def acrobot_snapshots(X, every: int = 40, l1=1.0, l2=0.5, title="Acrobot trajectory under MPC"):
-    """Figure 1: the acrobot drawn every `every` steps, fading from light to dark."""
+def _state_panels(n: int, split):
+    """Column groups: the first half (configuration) above the second half (its rates)
+    when n is even, else one panel."""
+    if split is None:
+        split = n % 2 == 0 and n > 1
+    return (range(n // 2), range(n // 2, n)) if split else (range(n),)
+
+
+def _goal(goal, system, n):
+    if goal is None and system is not None:
+        goal = system.x_goal
+    if goal is None:
+        return None
+    goal = np.asarray(goal, float).ravel()
+    if goal.shape != (n,):
+        raise ValueError(f"goal must have {n} entries, got shape {goal.shape}")
+    return goal
+
+
+def _default_params(system, params):
+    return system.default_params() if params is None else params
+
+
+def _frames(length: int, every: int) -> list:
+    idx = list(range(0, length, max(1, int(every))))
+    if idx[-1] != length - 1:
+        idx.append(length - 1)
+    return idx
+
+
+def snapshots(system, X, params=None, every: int | None = None, title: str | None = None):
+    """Figure 1 for any system: ``system.draw`` every `every` steps (default: about 30
+    snapshots), fading from light to dark along the viridis map; `params` default to
+    ``system.default_params()`` (they give the geometry, e.g. link lengths)."""
     plt = _plt()
     X = np.asarray(X)
-    elbow, tip = _links(X, l1, l2)
+    params = _default_params(system, params)
+    every = max(1, len(X) // 30) if every is None else every
     fig, ax = plt.subplots(figsize=(6, 6))
-    idx = list(range(0, len(X), every)) + [len(X) - 1]
+    idx = _frames(len(X), every)
     for j, i in enumerate(idx):
-        c = plt.cm.viridis(j / max(1, len(idx) - 1))
-        ax.plot([0, elbow[i, 0], tip[i, 0]], [0, elbow[i, 1], tip[i, 1]], "-o", color=c, lw=1.5, ms=2.5, alpha=0.8)
-    ax.plot(tip[:, 0], tip[:, 1], "k:", lw=0.6, label="tip path")
-    ax.plot([0], [0], "ks")
-    r = l1 + l2 + 0.1
-    ax.set(xlim=(-r, r), ylim=(-r, r), aspect="equal", title=title, xlabel="x [m]", ylabel="y [m]")
-    ax.legend(loc="lower right")
+        system.draw(ax, X[i], params, alpha=0.8, color=plt.cm.viridis(j / max(1, len(idx) - 1)))
+    ax.relim()
+    ax.autoscale_view()
+    ax.margins(0.08)
+    ax.set(aspect="equal", title=title or f"{system.name} under MPC", xlabel="x [m]", ylabel="y [m]")
     sm = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(0, len(X) - 1))
     fig.colorbar(sm, ax=ax, label="MPC step", shrink=0.8)
-    return fig
-
-
-def states(X, dt, title="Positions and velocities", labels=("q1", "q2", "dq1", "dq2")):
-    """Figure 2: positions (top) and velocities (bottom) against time."""
-    plt = _plt()
-    X = np.asarray(X)
-    t = np.arange(len(X)) * dt
-    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    n = X.shape[1]
-    half = n // 2
-    for j in range(half):
-        a.plot(t, X[:, j], label=labels[j])
-    for j in range(half, n):
-        b.plot(t, X[:, j], label=labels[j])
-    a.axhline(np.pi, color="gray", ls=":", lw=0.8)
-    a.set(ylabel="position [rad]", title=title)
-    b.set(ylabel="velocity [rad/s]", xlabel="time [s]")
-    a.legend(), b.legend()
     fig.tight_layout()
     return fig
 
 
-def inputs(U, dt, title="Input at the actuated joint", label="tau2"):
-    """Figure 3: the applied input against time."""
+def acrobot_snapshots(X, every: int = 40, l1=1.0, l2=0.5, title="Acrobot trajectory under MPC"):
+    """Figure 1 of the paper: `snapshots` of the acrobot with links l1, l2 (kept for the
+    notebooks; a thin wrapper)."""
+    from .systems import acrobot
+
+    p = acrobot.default_params()
+    p = p._replace(model=p.model._replace(l1=p.model.l1 * 0 + l1, l2=p.model.l2 * 0 + l2))
+    return snapshots(acrobot.SYSTEM, X, p, every=every, title=title)
+
+
+def _goal_levels(goal_j, values, is_angle):
+    """The goal of one state, and for an angle its copies 2 pi k apart within the data."""
+    if not is_angle:
+        return [goal_j]
+    finite = values[np.isfinite(values)]
+    lo, hi = (finite.min(), finite.max()) if finite.size else (goal_j, goal_j)
+    ks = range(int(np.floor((lo - goal_j) / (2 * np.pi) + 0.5)), int(np.ceil((hi - goal_j) / (2 * np.pi) - 0.5)) + 1)
+    return sorted({goal_j, *(goal_j + 2 * np.pi * k for k in ks)})
+
+
+def states(X, dt, title="States", labels=None, goal=None, *, system=None, split=None, angle_indices=None):
+    """Figure 2: the states against time, the first half (positions) above the second half
+    (velocities) when n is even (`split`), with the goal `goal` (default: ``system.x_goal``)
+    dotted in each state's colour; for angles (`angle_indices`, default
+    ``system.angle_indices``) also the goal's copies 2 pi k away that the data reach."""
+    plt = _plt()
+    X = np.asarray(X)
+    n = X.shape[1]
+    labels = _labels(labels, n, "x", getattr(system, "state_labels", None))
+    goal = _goal(goal, system, n)
+    angles = set(getattr(system, "angle_indices", ()) if angle_indices is None else angle_indices)
+    t = np.arange(len(X)) * dt
+    panels = _state_panels(n, split)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.75 * len(panels) + 0.5), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for ax, cols in zip(axes, panels):
+        for j in cols:
+            (line,) = ax.plot(t, X[:, j], label=labels[j])
+            if goal is not None:
+                for level in _goal_levels(goal[j], X[:, j], j in angles):
+                    ax.axhline(level, color=line.get_color(), ls=":", lw=0.8)
+        ax.legend(loc="upper right")
+    axes[0].set(title=title + ("  (dotted: goal)" if goal is not None else ""))
+    if len(panels) == 2:
+        axes[0].set(ylabel="positions")
+        axes[1].set(ylabel="velocities")
+    else:
+        axes[0].set(ylabel="state")
+    axes[-1].set(xlabel="time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def inputs(U, dt, title="Inputs", labels=None, *, system=None, label=None):
+    """Figure 3: the applied inputs against time, labelled by `labels` (default:
+    ``system.input_labels``; `label` is the old one-input spelling)."""
     plt = _plt()
     U = np.asarray(U).reshape(len(U), -1)
+    labels = _labels(labels if labels is not None else label, U.shape[1], "u", getattr(system, "input_labels", None))
     t = np.arange(len(U)) * dt
     fig, ax = plt.subplots(figsize=(8, 3))
     for j in range(U.shape[1]):
-        ax.plot(t, U[:, j], lw=0.9, label=label if U.shape[1] == 1 else f"u{j}")
-    ax.set(xlabel="time [s]", ylabel="torque [N m]", title=title)
-    ax.legend()
+        ax.plot(t, U[:, j], lw=0.9, label=labels[j])
+    ax.set(xlabel="time [s]", ylabel="input", title=title)
+    ax.legend(loc="upper right")
     fig.tight_layout()
     return fig
 
@@ -93,75 +169,95 @@ def iterations(iters, title="iLQR iterations per MPC step"):
     ax.step(np.arange(len(iters)), iters, where="mid", lw=0.9)
     ax.set_yscale("log")
     ax.set(xlabel="MPC step", ylabel="iterations", title=title)
-    ax.annotate(f"first solve: {int(iters[0])}", (0, iters[0]), xytext=(40, iters[0] * 0.7))
+    if len(iters):
+        ax.annotate(f"first solve: {int(iters[0])}", (0, iters[0]), xytext=(min(40, len(iters)), iters[0] * 0.7))
     fig.tight_layout()
     return fig
 
 
-def state_difference(X, X_ref, dt, title="Difference to the noiseless trajectory"):
+def state_difference(X, X_ref, dt, title="Difference to the noiseless trajectory", labels=None, *, system=None):
     """Figure 6: X - X_ref over their common length."""
     plt = _plt()
     X, X_ref = np.asarray(X), np.asarray(X_ref)
     L = min(len(X), len(X_ref))
     d = X[:L] - X_ref[:L]
+    labels = _labels(labels, d.shape[1], "x", getattr(system, "state_labels", None))
     t = np.arange(L) * dt
     fig, ax = plt.subplots(figsize=(8, 3.5))
-    for j, lab in enumerate(("q1", "q2", "dq1", "dq2")[: d.shape[1]]):
-        ax.plot(t, d[:, j], label=lab, lw=0.9)
+    for j in range(d.shape[1]):
+        ax.plot(t, d[:, j], label=labels[j], lw=0.9)
     ax.set(xlabel="time [s]", ylabel="difference", title=title)
-    ax.legend()
+    ax.legend(loc="upper right")
     fig.tight_layout()
     return fig
 
 
-def animate(X, path, dt, every: int = 10, l1=1.0, l2=0.5, fps=20):
-    """Write a GIF of the acrobot to `path` (one frame every `every` steps)."""
+def animate(X, path, dt, every: int = 10, *, system, params=None, fps=20):
+    """Write a GIF of ``system.draw`` along X to `path` (one frame every `every` steps),
+    on fixed limits that hold the whole trajectory."""
     plt = _plt()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     X = np.asarray(X)
-    elbow, tip = _links(X, l1, l2)
+    params = _default_params(system, params)
+    frames = _frames(len(X), every)
     fig, ax = plt.subplots(figsize=(4, 4))
-    r = l1 + l2 + 0.1
-    ax.set(xlim=(-r, r), ylim=(-r, r), aspect="equal")
-    (line,) = ax.plot([], [], "-o", lw=2)
-    text = ax.text(-r + 0.05, r - 0.2, "")
-    frames = list(range(0, len(X), every)) + [len(X) - 1]
+    # Limits: draw every frame once, read the data limits, clear.
+    drawn = [a for i in frames for a in system.draw(ax, X[i], params, alpha=1.0)]
+    ax.relim()
+    ax.autoscale_view()
+    ax.margins(0.08)
+    xlim, ylim = ax.get_xlim(), ax.get_ylim()
+    for a in drawn:
+        a.remove()
+    ax.set(xlim=xlim, ylim=ylim, aspect="equal")
+    ax.set_autoscale_on(False)
+    text = ax.text(0.03, 0.95, "", transform=ax.transAxes, va="top")
+    current = []
 
     def draw(i):
-        line.set_data([0, elbow[i, 0], tip[i, 0]], [0, elbow[i, 1], tip[i, 1]])
+        while current:
+            current.pop().remove()
+        current.extend(system.draw(ax, X[i], params, alpha=1.0))
         text.set_text(f"t = {i * dt:.2f} s")
-        return line, text
+        return [*current, text]
 
-    anim = FuncAnimation(fig, draw, frames=frames, blit=True)
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     anim.save(path, writer=PillowWriter(fps=fps))
     plt.close(fig)
     return path
 
 
-def noisy_run(X, U, dt, X_ref=None, U_ref=None, title="Closed loop with input noise"):
-    """Figure 5: positions, velocities and the applied input of a noisy closed loop, with
-    the noiseless run (X_ref, U_ref) dashed when given."""
+def noisy_run(X, U, dt, X_ref=None, U_ref=None, title="Closed loop with input noise", labels=None,
+              input_labels=None, *, system=None, split=None):
+    """Figure 5: the states (positions above velocities when n is even) and the applied
+    inputs of a noisy closed loop, with the noiseless run (X_ref, U_ref) dashed when given."""
     plt = _plt()
     X, U = np.asarray(X), np.asarray(U).reshape(len(U), -1)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
-    n = X.shape[1]
-    labels = ("q1", "q2", "dq1", "dq2") if n == 4 else tuple(f"x{j}" for j in range(n))
-    for panel, cols in ((0, range(n // 2)), (1, range(n // 2, n))):
+    n, m = X.shape[1], U.shape[1]
+    labels = _labels(labels, n, "x", getattr(system, "state_labels", None))
+    input_labels = _labels(input_labels, m, "u", getattr(system, "input_labels", None))
+    panels = _state_panels(n, split)
+    fig, axes = plt.subplots(len(panels) + 1, 1, figsize=(8, 2.5 * (len(panels) + 1)), sharex=True)
+    X_ref = None if X_ref is None else np.asarray(X_ref)
+    for ax, cols in zip(axes, panels):
         for j in cols:
-            (line,) = axes[panel].plot(np.arange(len(X)) * dt, X[:, j], lw=0.9, label=labels[j])
+            (line,) = ax.plot(np.arange(len(X)) * dt, X[:, j], lw=0.9, label=labels[j])
             if X_ref is not None:
-                X_ref = np.asarray(X_ref)
-                axes[panel].plot(np.arange(len(X_ref)) * dt, X_ref[:, j], "--", lw=0.8, color=line.get_color(),
-                                 alpha=0.7)
-    axes[2].plot(np.arange(len(U)) * dt, U[:, 0], lw=0.6, label="tau2 (noisy)")
-    if U_ref is not None:
-        U_ref = np.asarray(U_ref).reshape(len(U_ref), -1)
-        axes[2].plot(np.arange(len(U_ref)) * dt, U_ref[:, 0], "k--", lw=0.8, label="noiseless")
-    axes[0].axhline(np.pi, color="gray", ls=":", lw=0.8)
-    axes[0].set(ylabel="position [rad]", title=title + ("  (dashed: noiseless)" if X_ref is not None else ""))
-    axes[1].set(ylabel="velocity [rad/s]")
-    axes[2].set(ylabel="torque [N m]", xlabel="time [s]")
+                ax.plot(np.arange(len(X_ref)) * dt, X_ref[:, j], "--", lw=0.8, color=line.get_color(), alpha=0.7)
+    U_ref = None if U_ref is None else np.asarray(U_ref).reshape(len(U_ref), -1)
+    for j in range(m):
+        (line,) = axes[-1].plot(np.arange(len(U)) * dt, U[:, j], lw=0.6, label=f"{input_labels[j]} (noisy)")
+        if U_ref is not None:
+            axes[-1].plot(np.arange(len(U_ref)) * dt, U_ref[:, j], "--", lw=0.8, color=line.get_color(),
+                          label=f"{input_labels[j]} noiseless")
+    axes[0].set(title=title + ("  (dashed: noiseless)" if X_ref is not None else ""))
+    if len(panels) == 2:
+        axes[0].set(ylabel="positions")
+        axes[1].set(ylabel="velocities")
+    else:
+        axes[0].set(ylabel="state")
+    axes[-1].set(ylabel="input", xlabel="time [s]")
     for a in axes:
         a.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
@@ -179,7 +275,7 @@ def success_rate(noise_stds, rates, low, high, labels=None, title="Success rate 
     for r, lo, hi, lab in zip(rates, low, high, labels):
         yerr = np.maximum(0, [r - lo, hi - r])  # round-off can put a bound a hair past r
         ax.errorbar(noise_stds, r, yerr=yerr, marker="o", capsize=4, label=lab)
-    ax.set(xlabel="input noise std [N m]", ylabel="success rate", ylim=(-0.03, 1.03), title=title)
+    ax.set(xlabel="input noise std", ylabel="success rate", ylim=(-0.03, 1.03), title=title)
     ax.grid(alpha=0.3)
     if any(lab is not None for lab in labels):
         ax.legend()
