@@ -1,0 +1,199 @@
+"""The command line for every system (issue 12, section 4), run in-process through
+`jilqr.cli.main`: `jilqr systems`, `jilqr swingup --system NAME` end to end for every
+system with a closed-loop task (short horizon, 5 MPC steps: the JSON keys and the figure
+files), `jilqr solve --system NAME` for the others, a short `jilqr sweep --system`, flags
+that do not apply, and the plots for every system."""
+
+import json
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jilqr.systems
+from jilqr import cli
+
+CLOSED_LOOP = [n for n in jilqr.systems.names() if jilqr.systems.get(n).mpc is not None]
+OPEN_LOOP = [n for n in jilqr.systems.names() if jilqr.systems.get(n).mpc is None]
+# Each end-to-end run compiles its own loop (about 10 s of CPU each): the default run keeps
+# the file under a minute on two cores, `-m slow` adds the rest.
+FAST = ("acrobot", "cartpole", "pendulum", "double_integrator")
+
+
+def _marked(names):
+    return [n if n in FAST else pytest.param(n, marks=pytest.mark.slow) for n in names]
+# The keys of `jilqr swingup --json` (the acrobot's before issue 12, plus "system").
+KEYS = {"system", "scenario", "u_max", "first_iterations", "mpc_steps", "reached", "iterations_per_step",
+        "mean_warm_iterations", "max_mu", "max_abs_u", "final_error", "compile_s", "wall_s", "sim_time_s",
+        "realtime_factor", "ms_per_mpc_step"}
+SCENARIO = {"init", "cost", "noise_std", "seed", "warm_start", "horizon", "dtype", "max_steps"}
+FIGURES = ("fig1_snapshots.png", "fig2_states.png", "fig3_input.png", "iterations.png")
+
+
+def test_the_lists_are_not_empty():
+    assert "acrobot" in CLOSED_LOOP and {"pendulum", "cartpole"} <= set(CLOSED_LOOP)
+    assert OPEN_LOOP, "some system has no MPC task (unicycle, double_integrator)"
+
+
+def test_systems_lists_every_system(capsys):
+    assert cli.main(["systems"]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert lines[0].split()[:3] == ["name", "n", "m"]
+    for name, n, m, description in jilqr.systems.describe():
+        row = next(line for line in lines if line.startswith(name + " "))
+        assert row.split()[1:3] == [str(n), str(m)], row
+        assert description in row
+        s = jilqr.systems.get(name)
+        assert ", ".join(s.problem_names) in row
+        loop = f"{s.mpc.horizon}, {s.mpc.max_steps}" if s.mpc is not None else " - "
+        assert loop in row, row
+
+
+@pytest.mark.parametrize("name", _marked(CLOSED_LOOP))
+def test_swingup_every_system_end_to_end(name, tmp_path, capsys):
+    js, out = tmp_path / "run.json", tmp_path / "figs"
+    rc = cli.main(["swingup", "--system", name, "--horizon", "20", "--max-steps", "5", "--json", str(js),
+                   "--out", str(out), "--quiet"])
+    summary = json.loads(js.read_text())
+    assert rc == (0 if summary["reached"] else 1)
+    assert set(summary) == KEYS
+    assert set(summary["scenario"]) == SCENARIO
+    s = jilqr.systems.get(name)
+    assert summary["system"] == s.name
+    assert summary["scenario"]["horizon"] == 20 and summary["scenario"]["max_steps"] == 5
+    assert summary["scenario"]["cost"] == s.problem_names[0]
+    assert 1 <= summary["mpc_steps"] <= 5 and len(summary["iterations_per_step"]) == summary["mpc_steps"]
+    assert summary["first_iterations"] >= 1 and np.isfinite(summary["final_error"])
+    for f in FIGURES:
+        assert (out / f).stat().st_size > 1000, f
+    text = capsys.readouterr().out
+    assert f"{s.name} closed loop:" in text
+    assert ("paper:" in text) == (name == cli.DEFAULT_SYSTEM)
+
+
+@pytest.mark.parametrize("name", OPEN_LOOP)
+def test_systems_without_a_closed_loop(name, capsys):
+    assert cli.main(["swingup", "--system", name]) == 2
+    err = capsys.readouterr().err
+    assert f"jilqr swingup: error: --system {name}: this system has no closed-loop task" in err
+    assert f"jilqr solve --system {name}" in err
+    assert cli.main(["sweep", "--system", name, "--out", "unused"]) == 2
+    assert "no closed-loop task" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", _marked(OPEN_LOOP))
+def test_solve_systems_without_a_closed_loop(name, capsys):
+    assert cli.main(["solve", "--system", name, "--horizon", "20"]) == 0
+    out = capsys.readouterr().out
+    assert f"cold {name} solve (quadratic, init zero, N=20, float64)" in out
+    assert "status       converged" in out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["swingup", "--system", "pendulum", "--cost", "smooth-abs"],
+     "--cost smooth-abs: system 'pendulum' has no such problem; it has: quadratic"),
+    (["solve", "--system", "cartpole", "--cost", "smooth-abs"], "system 'cartpole' has no such problem"),
+    (["swingup", "--system", "planar_quadrotor", "--init", "sine"],
+     "--init sine: the paper's sine guess is a unit-amplitude wave on one input; system 'planar_quadrotor' "
+     "has 2 inputs (u1, u2)"),
+    (["solve", "--system", "unicycle", "--init", "square"], "system 'unicycle' has 2 inputs (v, omega)"),
+    (["sweep", "--system", "planar_quadrotor", "--init", "zero,sine", "--out", "unused"],
+     "--init sine: the paper's sine guess"),
+    (["swingup", "--system", "segway"], "--system segway: no system named 'segway'; known systems: acrobot"),
+    (["swingup", "--horizon", "0"], "--horizon must be >= 1"),
+    (["swingup", "--system", "pendulum", "--u-max", "-1"], "--u-max must be > 0"),
+])
+def test_flags_that_do_not_apply_are_clear_errors(argv, message, capsys):
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert err.startswith(f"jilqr {argv[0]}: error: ")
+
+
+def test_defaults_keep_the_paper_scenario():
+    a = jilqr.systems.get(cli.DEFAULT_SYSTEM)
+    assert cli.get_horizon(None, a.mpc.horizon) == 1000
+    assert cli.get_max_steps(a, None, 1000) == 1500 and cli.get_max_steps(a, None, 200) == 700  # horizon + 500
+    assert cli.get_max_steps(a, 33, 200) == 33
+    assert cli.get_problem(a, None)[0] == "smooth-abs" and cli.get_problem(a, "quadratic")[0] == "quadratic"
+    p = a.default_params(jnp.float64)
+    label, U = cli.initial_inputs(a, None, 10, p, jnp.float64)
+    assert label == "zero" and U.shape == (10, 1) and not np.any(np.asarray(U))
+    c = jilqr.systems.get("cartpole")
+    label, U = cli.initial_inputs(c, None, 10, c.default_params(jnp.float64), jnp.float64)
+    assert label == "system" and np.any(np.asarray(U))  # its own 1 N sine
+    q = jilqr.systems.get("planar_quadrotor")
+    label, U = cli.initial_inputs(q, "zero", 10, q.default_params(jnp.float64), jnp.float64)
+    assert label == "zero" and U.shape == (10, 2)
+    options = cli.mpc_options(q, warm_start="feedback", max_steps=7)
+    assert options.goal_error is q.goal_error and options.goal_tol == q.goal_tol and options.max_steps == 7
+
+
+def test_no_acrobot_names_in_the_command_line_code():
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for f in ("jilqr/cli.py", "jilqr/_sweep_cli.py"):
+        lines = [line for line in open(os.path.join(root, f)) if "acrobot" in line.lower()]
+        assert lines == (['DEFAULT_SYSTEM = "acrobot"\n'] if f == "jilqr/cli.py" else []), (f, lines)
+
+
+@pytest.mark.slow
+def test_sweep_any_system(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    common = ["sweep", "--system", "cartpole", "--seeds", "2", "--batch", "2", "--horizon", "20", "--max-steps",
+              "4", "--noise-std", "0.1", "--out", str(out), "--quiet", "--no-figures"]
+    argv = [*common, "--init", "system,zero"]
+    assert cli.main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["args"]["system"] == "cartpole" and summary["args"]["init"] == ["system", "zero"]
+    assert summary["args"]["cost"] == "quadratic" and summary["args"]["horizon"] == 20
+    assert [r["init"] for r in summary["rows"]] == ["system", "zero"]
+    assert all(r["seeds"] == 2 for r in summary["rows"])
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["args"]["options"]["goal_error"] == "jilqr.systems.cartpole.goal_error"
+    assert manifest["args"]["options"]["max_steps"] == 4
+    for f in ("summary.md", "success_rate.png", "steps_histogram.png"):
+        assert (out / f).exists(), f
+    # rerunning resumes (nothing left to compute); other arguments are refused
+    assert cli.main(argv) == 0
+    assert "computed 0 of 2 batches" in capsys.readouterr().out
+    assert cli.main([*common, "--init", "zero"]) == 2
+    assert "holds a sweep with different arguments" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", jilqr.systems.names())
+def test_plots_for_every_system(name, tmp_path):
+    import matplotlib.pyplot as plt
+
+    from jilqr import plot
+
+    s = jilqr.systems.get(name)
+    p = s.default_params(jnp.float64)
+    rng = np.random.default_rng(0)
+    X = np.asarray(s.x0) + 0.3 * rng.standard_normal((12, s.n)).cumsum(0)
+    U = rng.standard_normal((11, s.m))
+    figs = [plot.snapshots(s, X, p, every=3), plot.states(X, s.dt, system=s), plot.inputs(U, s.dt, system=s),
+            plot.noisy_run(X, U, s.dt, X[::-1], U[::-1], system=s), plot.state_difference(X, X[::-1], s.dt, system=s)]
+    states_axes = figs[1].axes
+    assert len(states_axes) == (2 if s.n % 2 == 0 else 1)
+    legend = [t.get_text() for ax in states_axes for t in ax.get_legend().get_texts()]
+    assert legend == list(s.state_labels)
+    assert [t.get_text() for t in figs[2].axes[0].get_legend().get_texts()] == list(s.input_labels)
+    assert len(figs[0].axes[0].lines) + len(figs[0].axes[0].patches) >= 5  # System.draw per snapshot
+    for fig in figs:
+        plt.close(fig)
+    if name == "cartpole":
+        path = plot.animate(X, str(tmp_path / "a.gif"), s.dt, every=4, system=s, params=p)
+        assert os.path.getsize(path) > 1000
+
+
+def test_acrobot_snapshots_is_a_thin_wrapper():
+    import matplotlib.pyplot as plt
+
+    from jilqr import plot
+
+    fig = plot.acrobot_snapshots(np.zeros((5, 4)), every=2, l1=2.0)
+    ax = fig.axes[0]
+    assert ax.get_ylim()[0] < -2.4  # hanging links of 2 + 0.5 m
+    plt.close(fig)
