@@ -371,14 +371,34 @@ def _initial_guesses(s, text, N, params, dtype):
     return labels, inits
 
 
-def _result_args(args, system, cost, horizon, init_labels) -> dict:
-    """The arguments that define the results (and so go into the manifest)."""
+def _resolve(args) -> dict:
+    """The system and everything taken from it: the flags' values or the system's defaults.
+    Raises `jilqr.cli.CLIError` for a flag that does not apply."""
+    import jax.numpy as jnp
+
+    from . import cli
+
+    s = cli.get_system(args.system, closed_loop=True)
+    cost, problem = cli.get_problem(s, args.cost)
+    horizon = cli.get_horizon(args.horizon, s.mpc.horizon)
+    dtype = jnp.float32 if args.float32 else jnp.float64
+    params = s.default_params(dtype)
+    labels, inits = _initial_guesses(s, args.init, horizon, params, dtype)
+    return dict(system=s, cost=cost, problem=problem, horizon=horizon, dtype=dtype, params=params,
+                labels=labels, inits=inits, max_steps=cli.get_max_steps(s, args.max_steps, horizon),
+                bounds=cli.get_bounds(args.u_max))
+
+
+def _result_args(args, resolved: dict | None = None) -> dict:
+    """The arguments that define the results (and so go into the manifest), with the
+    system's defaults filled in."""
+    r = _resolve(args) if resolved is None else resolved
     return {
-        "system": system, "seeds": args.seeds, "seed_start": args.seed_start,
-        "noise_std": _floats(args.noise_std), "init": list(init_labels), "batch": args.batch,
-        "horizon": horizon, "max_steps": args.max_steps, "float32": args.float32,
+        "system": r["system"].name, "seeds": args.seeds, "seed_start": args.seed_start,
+        "noise_std": _floats(args.noise_std), "init": list(r["labels"]), "batch": args.batch,
+        "horizon": r["horizon"], "max_steps": args.max_steps, "float32": args.float32,
         "warm_start": args.warm_start, "feedback_gains": args.feedback_gains,
-        "line_search": args.line_search, "cost": cost, "u_max": args.u_max,
+        "line_search": args.line_search, "cost": r["cost"], "u_max": args.u_max,
     }
 
 
@@ -394,19 +414,14 @@ def _cmd_sweep(args):
 
     from . import cli
 
-    s = cli.get_system(args.system, closed_loop=True)
-    cost, problem = cli.get_problem(s, args.cost)
-    horizon = cli.get_horizon(args.horizon, s.mpc.horizon)
-    max_steps = cli.get_max_steps(s, args.max_steps, horizon)
-    bounds = cli.get_bounds(args.u_max)
+    r = _resolve(args)
+    s, problem, horizon, dtype, params = r["system"], r["problem"], r["horizon"], r["dtype"], r["params"]
+    inits, max_steps, bounds = r["inits"], r["max_steps"], r["bounds"]
     if args.seeds < 1 or args.batch < 1:
         print("jilqr sweep: error: --seeds and --batch must be >= 1", file=sys.stderr)
         return 2
-    dtype = jnp.float32 if args.float32 else jnp.float64
-    params = s.default_params(dtype)
     x0 = s.initial_state(dtype)
-    labels, inits = _initial_guesses(s, args.init, horizon, params, dtype)
-    result_args = _result_args(args, s.name, cost, horizon, labels)
+    result_args = _result_args(args, r)
     options = cli.mpc_options(s, warm_start=args.warm_start, max_steps=max_steps,
                               feedback_gains=args.feedback_gains, line_search=args.line_search)
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))

@@ -152,8 +152,10 @@ class System:
         return jnp.asarray(self.x_goal, dtype or _default_dtype())
 
     def error_fn(self, params) -> Callable[[Any], Any]:
-        """``x -> goal_error(x, params)``, the form ``jilqr.MPCOptions(error_fn=...)`` takes.
-        A new function each call: build it once per set of options."""
+        """``x -> goal_error(x, params)``, the form of the deprecated
+        ``jilqr.MPCOptions(error_fn=...)``, with `params` frozen in. Prefer
+        ``MPCOptions(goal_error=system.goal_error)``, which sees the MPC's own params. A new
+        function each call: build it once per set of options."""
         goal_error = self.goal_error
         return lambda x: goal_error(x, params)
 
