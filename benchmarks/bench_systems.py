@@ -10,7 +10,7 @@ For each system of `jilqr.systems` with ``System.mpc`` (float64, the public API 
 - **closed loop**: `jilqr.mpc.run` jitted and compiled ahead of time (compilation not
   timed), goal test ``goal_error=system.goal_error`` with ``goal_tol``, ``max_steps`` from
   the system's `MPCSetup`: noiseless (median wall over `--loop-repeats` runs), and one run
-  with the setup's noise std (seed 0). Steps to goal, reached, mean warm iterations per
+  with the setup's noise std (seed 0) where that std is > 0. Steps to goal, reached, mean warm iterations per
   step (all steps but the first), ms per MPC step and the real-time factor
   (simulated time steps * dt over wall time; > 1 is faster than real time). The wall
   time includes the cold first solve.
@@ -95,7 +95,8 @@ def bench_system(s, repeats: int, loop_repeats: int, quick: bool) -> dict:
     key = jax.random.PRNGKey(0)
     loops = {}
     compiled, compile_s = compile_mpc_run(problem, options, x0, U0, p, key, jnp.asarray(0.0, dtype))
-    for label, noise, reps in (("noiseless", 0.0, loop_repeats), ("noisy", s.mpc.noise_std, 1)):
+    runs = [("noiseless", 0.0, loop_repeats)] + ([("noisy", s.mpc.noise_std, 1)] if s.mpc.noise_std > 0 else [])
+    for label, noise, reps in runs:
         noise = jnp.asarray(noise, dtype)  # a traced argument: one compilation for both
         wall, wall_min, res = _median_wall(lambda: compiled(x0, U0, p, key, noise, None), reps)
         steps = int(res.steps)
@@ -258,10 +259,14 @@ def markdown(result) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["systems"]:
-        c, q, z = r["cold"], r["mpc"]["noiseless"], r["mpc"]["noisy"]
+        c, q, z = r["cold"], r["mpc"]["noiseless"], r["mpc"].get("noisy")
         goal = f"{q['steps']}" if q["reached"] else f"not reached in {q['steps']}"
-        noisy = (f"{z['steps']} steps (std {z['noise_std']:g})" if z["reached"]
-                 else f"not reached in {z['steps']} (std {z['noise_std']:g})")
+        if z is None:
+            noisy = "– (setup noise std 0)"
+        elif z["reached"]:
+            noisy = f"{z['steps']} steps (std {z['noise_std']:g})"
+        else:
+            noisy = f"not reached in {z['steps']} (std {z['noise_std']:g})"
         lines.append(
             f"| {r['system']} | {r['n']}, {r['m']} | {r['horizon']} | {c['iterations']} | {c['ms']:.1f} "
             f"| {c['ms_per_iteration']:.2f} | {goal} | {q['mean_warm_iterations']:.2f} | {q['ms_per_mpc_step']:.2f} "

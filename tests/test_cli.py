@@ -142,12 +142,17 @@ def test_no_acrobot_names_in_the_command_line_code():
 def test_sweep_any_system(tmp_path, capsys):
     out = tmp_path / "sweep"
     common = ["sweep", "--system", "cartpole", "--seeds", "2", "--batch", "2", "--horizon", "20", "--max-steps",
-              "4", "--noise-std", "0.1", "--out", str(out), "--quiet", "--no-figures"]
+              "4", "--noise-std", "0.1", "--out", str(out), "--quiet"]
     argv = [*common, "--init", "system,zero"]
     assert cli.main(argv) == 0
+    for f in ("fig5_noisy_run.png", "fig6_difference.png"):  # Figures 5 and 6, the system's own guess
+        assert (out / f).stat().st_size > 1000, f
+    argv.append("--no-figures")
+    common.append("--no-figures")
     summary = json.loads((out / "summary.json").read_text())
     assert summary["args"]["system"] == "cartpole" and summary["args"]["init"] == ["system", "zero"]
     assert summary["args"]["cost"] == "quadratic" and summary["args"]["horizon"] == 20
+    assert summary["figure_run"]["init"] == "system"
     assert [r["init"] for r in summary["rows"]] == ["system", "zero"]
     assert all(r["seeds"] == 2 for r in summary["rows"])
     manifest = json.loads((out / "manifest.json").read_text())
