@@ -40,14 +40,11 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import jilqr  # noqa: E402
-import jilqr.systems  # noqa: E402
+import jilqr
+import jilqr.systems
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -282,6 +279,55 @@ def markdown(result) -> str:
     return "\n".join(lines) + "\n"
 
 
+def report_section(result) -> str:
+    """The section of RESULTS.md (`run_all.py` includes it from bench_systems.json)."""
+    la = lambda v: ", ".join(f"{x:.1f}" for x in v)  # noqa: E731
+    tables = markdown(result).strip().split("\n\n")
+    cr = result.get("crocoddyl_unicycle", {})
+    text = f"""## Every system with an MPC task (issue 12)
+
+`{result['command']}` (writes `benchmarks/bench_systems.json`; {result['total_s']:.0f} s), float64, 2-core VM shared
+with other work (load average {la(result['load_average_before'])} before, {la(result['load_average_after'])} after:
+absolute times are inflated; compare within the run). Cold: `jilqr.solve` of each system's MPC problem (horizon
+`System.mpc.horizon`) from its x0 and own initial guess, with the MPC's solver options
+(`Options.paper(line_search="staged")`), median of 5 after a warm-up; this is the closed loop's first step. Closed
+loop: `jilqr.mpc.run` compiled ahead of time, `goal_error=system.goal_error`, `goal_tol` and `max_steps` from the
+system; noiseless median of 3, plus one run at the setup's noise std (seed 0). ms / MPC step and the real-time factor
+(simulated time over wall time) cover the whole loop, the cold first solve included. The same closed loops from the
+command line: `jilqr swingup --system NAME --json F`.
+
+{tables[0]}
+"""
+    if len(tables) > 1:
+        text += f"""
+### Crocoddyl's unicycle beside jilqr's
+
+Crocoddyl {cr['crocoddyl']}'s built-in `crocoddyl.ActionModelUnicycle` (C++; dt 0.1, cost weights (10, 1)), N {cr['N']},
+`SolverDDP` from zero inputs, against `jilqr.systems.get("unicycle")` on the same problem, timed round-robin. The cost
+definitions are the same: per running node 1/2 |(10 (x - x_des), 1 u)|^2, not multiplied by dt, terminal
+1/2 |10 (x - x_des)|^2, x_des = 0, heading not wrapped, explicit Euler; checked before timing at 16 random (x, u) and on
+a random trajectory (largest differences: step {cr['check_max_abs_difference']['step']:.1g}, node cost
+{cr['check_max_abs_difference']['running_cost']:.1g}, trajectory cost
+{cr['check_max_abs_difference']['trajectory_cost_relative']:.1g} relative). x0 (1, 0, 0) is Crocoddyl's benchmark: the
+unicycle drives backwards along a line, in effect linear-quadratic, two iterations; (1, 1, 0.5) needs a turn.
+
+""" + "\n\n".join(tables[1:]) + """
+
+- Iterations: Crocoddyl's are its callbacks (`solver.iter + 1`), jilqr's include the last, accepted step. The stopping
+  rules differ: Crocoddyl stops when its expected improvement is below `th_stop` = 1e-9, jilqr when the cost decrease
+  is below `tol` = 1e-4 (regularization and line search differ too), so the iteration counts are not like for like,
+  and from (1, 1, 0.5) jilqr stops with a final cost a few 1e-4 above Crocoddyl's. From (1, 0, 0) both reach the
+  optimum (it tends to 25 (1 + sqrt 5) = 80.901699 as N grows).
+- Per iteration Crocoddyl on one thread is faster on this 3-state, 200-node problem, likely because jilqr's fixed
+  per-iteration costs (XLA dispatch, the line search's rollouts) dominate at this size; on the acrobot with N = 1000
+  jilqr was faster (above).
+- Threads: in this install `ShootingProblem.nthreads` defaults to the OpenMP thread count (2) and setting it to 1
+  takes effect; on a loaded 2-core machine the threaded default costs some 20 ms per iteration whatever the problem
+  (threads waiting for a core). `bench_crocoddyl.py` leaves `nthreads` at its default.
+"""
+    return text
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="smoke test: 1 repeat, at most horizon + 20 MPC steps")
@@ -290,6 +336,7 @@ def main(argv=None):
     ap.add_argument("--croc-repeats", type=int, default=7, help="timed solves of each unicycle entry")
     ap.add_argument("--out", default=os.path.join(HERE, "bench_systems.json"))
     args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
     if args.quick:
         args.repeats = args.loop_repeats = args.croc_repeats = 1
     t = time.perf_counter()
@@ -308,7 +355,7 @@ def main(argv=None):
     with open(args.out, "w") as f:
         json.dump(result, f, indent=1)
         f.write("\n")
-    print(markdown(result))
+    print(report_section(result))
     print(f"wrote {args.out} in {result['total_s']:.0f} s", file=sys.stderr)
     return result
 

@@ -318,6 +318,12 @@ def write_report(R, path):
     w(json.dumps(c, indent=1)[:6000])
     w("```")
     w("")
+    systems_json = os.path.join(HERE, "bench_systems.json")
+    if os.path.exists(systems_json):  # `python benchmarks/bench_systems.py` writes it (a few minutes)
+        import bench_systems
+
+        with open(systems_json) as f:
+            w(bench_systems.report_section(json.load(f)))
     w("## GPU")
     w("")
     gpu = R.get("gpu")
