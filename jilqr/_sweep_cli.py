@@ -498,7 +498,8 @@ def register(sub):
     sp.add_argument("--batch", type=int, default=64, help="closed loops per vmapped call")
     sp.add_argument("--horizon", type=int, default=None, help="MPC horizon N (default: the system's; paper: 1000)")
     sp.add_argument("--max-steps", type=int, default=None,
-                    help="cap on MPC steps (default: horizon + the system's budget past its MPC horizon; paper: horizon + 500)")
+                    help="cap on MPC steps (default: horizon + the system's budget past its MPC horizon; "
+                         "paper: horizon + 500)")
     sp.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     sp.add_argument("--warm-start", choices=("feedback", "shift"), default="feedback")
     sp.add_argument("--feedback-gains", choices=("shifted", "fresh", "none"), default=None,

@@ -259,11 +259,13 @@ def _cmd_swingup(args):
     reached = "reached the goal" if summary["reached"] else "did NOT reach the goal"
     print(f"{s.name} closed loop: {reached} in {steps} MPC steps ({summary['sim_time_s']:.2f} s simulated"
           f"{'; paper: ' + str(PAPER_REFERENCE['mpc_steps']) if s.name == DEFAULT_SYSTEM else ''})")
-    print(f"  first solve iterations  {summary['first_iterations']}{_paper(s, str(PAPER_REFERENCE['first_iterations']))}")
+    paper_first = _paper(s, str(PAPER_REFERENCE["first_iterations"]))
+    print(f"  first solve iterations  {summary['first_iterations']}{paper_first}")
     if steps > 1:
         counts = np.bincount(iters[1:])
         hist = ", ".join(f"{k}: {c}" for k, c in enumerate(counts) if c)
-        print(f"  warm iterations/step    mean {summary['mean_warm_iterations']:.2f}, max {int(iters[1:].max())} ({hist})")
+        print(f"  warm iterations/step    mean {summary['mean_warm_iterations']:.2f}, "
+              f"max {int(iters[1:].max())} ({hist})")
     print(f"  final error             {summary['final_error']:.4f} (goal < {options.goal_tol:g})")
     if steps:
         print(f"  max mu                  {summary['max_mu']:.3g}")
@@ -332,7 +334,8 @@ def main(argv=None) -> int:
     sp.add_argument("--animate", action="store_true", help="also write swingup.gif into --out")
     sp.add_argument("--chunk", type=int, default=50, help="MPC steps between progress updates")
     sp.add_argument("--max-steps", type=int, default=None,
-                    help="cap on MPC steps (default: horizon + the system's budget past its MPC horizon; paper: horizon + 500)")
+                    help="cap on MPC steps (default: horizon + the system's budget past its MPC horizon; "
+                         "paper: horizon + 500)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cmd_swingup)
 
