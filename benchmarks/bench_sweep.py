@@ -97,7 +97,7 @@ def main(argv=None):
     problem = acrobot.problem()
     x0 = acrobot.x0(jnp.float64)
     U0 = jilqr.mpc.initial_guess("zero", horizon, 1, jnp.float64)
-    base = jilqr.MPCOptions(error_fn=acrobot.position_error)
+    base = jilqr.MPCOptions(goal_error=acrobot.goal_error)
     if args.line_search:
         base = base.replace(solver=base.solver.replace(line_search=args.line_search))
     budgets = {"full": (None, (1, 8)), "short": (200, (1, 8, 64))}

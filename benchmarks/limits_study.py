@@ -32,7 +32,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def run_one(u_max: float, N: int):
     p = acrobot.default_params(jnp.float64)
-    options = jilqr.MPCOptions(error_fn=acrobot.position_error)
+    options = jilqr.MPCOptions(goal_error=acrobot.goal_error)
     bounds = None if math.isinf(u_max) else (-u_max, u_max)
     t = time.perf_counter()
     res = jilqr.mpc.run(acrobot.problem(), acrobot.x0(jnp.float64), jnp.zeros((N, 1)), p, options=options,

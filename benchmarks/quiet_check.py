@@ -38,7 +38,7 @@ def main():
         s = timeit(lambda: jilqr.solve(acrobot.problem(), x0, U0, p, opts), repeat=7)
         out[f"ms_per_iteration_cold_{ls}"] = 1e3 * s / int(sol.iterations)
         out[f"cold_solve_ms_{ls}"] = 1e3 * s
-    options = jilqr.MPCOptions(error_fn=acrobot.position_error)
+    options = jilqr.MPCOptions(goal_error=acrobot.goal_error)
     run = lambda: jilqr.mpc.run(acrobot.problem(), x0, U0, p, options=options)  # noqa: E731
     r = run()
     r.steps.block_until_ready()

@@ -29,7 +29,7 @@ from jilqr.systems import acrobot  # noqa: E402
 P = acrobot.default_params(jnp.float64)
 X0 = acrobot.x0(jnp.float64)
 N = 1000
-BASE = jilqr.MPCOptions(error_fn=acrobot.position_error)
+BASE = jilqr.MPCOptions(goal_error=acrobot.goal_error)
 
 
 def stats(r, b=None):

@@ -42,7 +42,7 @@ def _log(msg):
 
 
 def _mpc_options(**kw):
-    return jilqr.MPCOptions(error_fn=acrobot.position_error, **kw)
+    return jilqr.MPCOptions(goal_error=acrobot.goal_error, **kw)
 
 
 def _compiled_run(problem, x0, U0, p, key, noise, options):

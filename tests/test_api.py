@@ -33,7 +33,11 @@ def pendulum_error(x):
     return jnp.abs(jilqr.costs.wrap(x[0] - jnp.pi)) + 0.1 * jnp.abs(x[1])
 
 
-MPC_OPTS = jilqr.MPCOptions(error_fn=pendulum_error, goal_tol=0.05, max_steps=4)
+def pendulum_goal(x, params):
+    return pendulum_error(x)
+
+
+MPC_OPTS = jilqr.MPCOptions(goal_error=pendulum_goal, goal_tol=0.05, max_steps=4)
 
 
 def _unpacking_dynamics(x, u, p):

@@ -413,11 +413,11 @@ def test_unrolled_adjoint_with_bounds_m1_matches_implicit():
 # ----------------------------------------------------------------------------- MPC and sweeps
 
 
-def _pendulum_error(x):
+def _pendulum_error(x, params):
     return jnp.abs(jilqr.costs.wrap(x[0] - jnp.pi)) + 0.1 * jnp.abs(x[1])
 
 
-MPC_OPTS = jilqr.MPCOptions(max_steps=40, goal_tol=1e-3, error_fn=_pendulum_error)
+MPC_OPTS = jilqr.MPCOptions(max_steps=40, goal_tol=1e-3, goal_error=_pendulum_error)
 
 
 @pytest.fixture(scope="module")

@@ -12,14 +12,18 @@ from helpers import PENDULUM, pendulum_params
 
 P = acrobot.default_params(jnp.float64)
 X0 = acrobot.x0(jnp.float64)
-OPTS = jilqr.MPCOptions(error_fn=acrobot.position_error)
+OPTS = jilqr.MPCOptions(goal_error=acrobot.goal_error)
 
 
 def pendulum_error(x):
     return jnp.abs(jilqr.costs.wrap(x[0] - jnp.pi)) + 0.1 * jnp.abs(x[1])
 
 
-PEND_OPTS = jilqr.MPCOptions(error_fn=pendulum_error, goal_tol=0.05, max_steps=120)
+def pendulum_goal(x, params):
+    return pendulum_error(x)
+
+
+PEND_OPTS = jilqr.MPCOptions(goal_error=pendulum_goal, goal_tol=0.05, max_steps=120)
 
 
 def test_initial_guesses():

@@ -25,7 +25,11 @@ def pendulum_error(x):
     return jnp.abs(jilqr.costs.wrap(x[0] - jnp.pi)) + 0.1 * jnp.abs(x[1])
 
 
-OPTS = jilqr.MPCOptions(error_fn=pendulum_error, goal_tol=0.05, max_steps=80)
+def pendulum_goal(x, params):
+    return pendulum_error(x)
+
+
+OPTS = jilqr.MPCOptions(goal_error=pendulum_goal, goal_tol=0.05, max_steps=80)
 X0 = jnp.zeros(2)
 GRID = dict(seeds=(0, 1, 2, 3), noise_stds=(0.0, 0.3), inits=("zero", "sine"), horizon=30)
 BATCH = 3  # 16 tasks: 6 batches, the last holding one task

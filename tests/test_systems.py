@@ -501,7 +501,7 @@ def test_recommended_mpc_setup_reaches_the_goal_under_noise(name):
     """The closed loop of `System.mpc` (the acrobot's is the paper's, tested elsewhere)."""
     s = systems.get(name)
     p = s.default_params(jnp.float64)
-    options = jilqr.MPCOptions(max_steps=s.mpc.max_steps, goal_tol=s.goal_tol, error_fn=s.error_fn(p))
+    options = jilqr.MPCOptions(max_steps=s.mpc.max_steps, goal_tol=s.goal_tol, goal_error=s.goal_error)
     result = jilqr.mpc.run(s.problem(), s.initial_state(jnp.float64), s.initial_inputs(s.mpc.horizon, p), p,
                            key=jax.random.PRNGKey(0), noise_std=s.mpc.noise_std, options=options)
     assert bool(result.reached) and int(result.steps) <= s.mpc.max_steps
