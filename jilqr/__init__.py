@@ -8,6 +8,8 @@ from ._adjoint import UnrolledAdjoint as UnrolledAdjoint
 from ._adjoint import optimality as optimality
 from ._adjoint import solution_tangent as solution_tangent
 from ._boxqp import BoxQPOptions as BoxQPOptions
+from ._constrained import ALOptions as ALOptions
+from ._constrained import constraint_values as constraint_values
 from ._boxqp import BoxQPResult as BoxQPResult
 from ._boxqp import box_qp as box_qp
 from ._ilqr import solve as solve
@@ -19,7 +21,9 @@ from ._problem import Problem as Problem
 from ._problem import derivatives as derivatives
 from ._problem import rollout as rollout
 from ._problem import trajectory_cost as trajectory_cost
+from ._solution import ConstraintInfo as ConstraintInfo
 from ._solution import History as History
+from ._solution import Multipliers as Multipliers
 from ._solution import Solution as Solution
 from ._solution import SolveError as SolveError
 from ._solution import Status as Status

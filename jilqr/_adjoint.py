@@ -105,6 +105,10 @@ class UnrolledAdjoint(AbstractAdjoint):
     """
 
     def solve(self, solve_fn, problem, x0, U0, params, options, bounds=None, t0=0):
+        if problem.constrained:
+            from ._ilqr import _UNROLLED_CONSTRAINED
+
+            raise NotImplementedError(_UNROLLED_CONSTRAINED)
         if bounds is not None and U0.shape[-1] > 1:
             raise NotImplementedError(
                 "jilqr: UnrolledAdjoint with bounds is supported for m = 1 only: with m > 1 the box QP "
@@ -409,6 +413,13 @@ def _implicit_solution_jvp(primal, problem, primals, tangents):
         (x0, warm, params, bounds, t0),
     )
     sol = primal(*marked)
-    X_dot, U_dot, cost_dot = solution_tangent(problem, sol.X, sol.U, params, x0_dot, params_dot, bounds, bounds_dot, t0)
+    if problem.constrained:  # dense KKT solve with the active constraints (jilqr/_constrained.py)
+        from ._constrained import constrained_tangent
+
+        X_dot, U_dot, cost_dot = constrained_tangent(problem, sol, x0, params, x0_dot, params_dot, bounds,
+                                                     bounds_dot, t0)
+    else:
+        X_dot, U_dot, cost_dot = solution_tangent(problem, sol.X, sol.U, params, x0_dot, params_dot, bounds,
+                                                  bounds_dot, t0)
     sol_dot = jax.tree.map(_zero_tangent, sol)._replace(X=X_dot, U=U_dot, cost=cost_dot)
     return sol, sol_dot

@@ -183,15 +183,38 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     )
 
 
+def _iterate_any(problem: Problem, X, U, params, options: Options, *, multipliers=None, penalties=None, **kw):
+    """`iterate`, or for a problem with general constraints the augmented Lagrangian
+    (`_constrained.al_iterate`) around it."""
+    if problem.constrained:
+        from ._constrained import al_iterate
+
+        if kw.get("fixed_iterations"):
+            raise NotImplementedError(_UNROLLED_CONSTRAINED)
+        kw.pop("fixed_iterations", None)
+        return al_iterate(problem, X, U, params, options, multipliers=multipliers, penalties=penalties, **kw)
+    return iterate(problem, X, U, params, options, **kw)
+
+
+_UNROLLED_CONSTRAINED = (
+    "jilqr: UnrolledAdjoint is not supported for problems with general constraints (the augmented "
+    "Lagrangian's outer lax.while_loop cannot be unrolled for reverse mode). Use ImplicitAdjoint (the "
+    "default), which differentiates the KKT conditions with the active constraints held fixed."
+)
+
+
 def iterate_implicit(problem: Problem, X, U, params, options: Options, *, mu=None, bounds=None,
-                     t0=0) -> Solution:
+                     t0=0, multipliers=None, penalties=None) -> Solution:
     """`iterate`, differentiable by `ImplicitAdjoint`'s rule in X[0], params and bounds (the
-    warm start X[1:], U gets zero derivatives). For gradients through MPC."""
+    warm start X[1:], U gets zero derivatives). For gradients through MPC. For a constrained
+    problem the augmented Lagrangian, warm-started from `multipliers` and `penalties`."""
 
     def primal(x0, warm, params, bounds, t0):
-        return iterate(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu, bounds=bounds, t0=t0)
+        return _iterate_any(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu, bounds=bounds, t0=t0,
+                            multipliers=warm[2], penalties=warm[3])
 
-    return implicit_solution(primal, problem, X[0], (X, U), params, bounds, jnp.asarray(t0, jnp.int32))
+    return implicit_solution(primal, problem, X[0], (X, U, multipliers, penalties), params, bounds,
+                             jnp.asarray(t0, jnp.int32))
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "options", "fixed_iterations"))
@@ -203,8 +226,8 @@ def _solve(problem: Problem, x0, U0, params, options: Options, fixed_iterations:
     x0_safe = jnp.where(jnp.isfinite(x0), x0, 0.0)
     U0 = _bounds.project(U0, bounds)
     X0, _ = rollout(problem, x0_safe, U0, params, t0)
-    sol = iterate(problem, X0, U0, params, options, start_ok=inputs_ok & bounds_ok,
-                  fixed_iterations=fixed_iterations, bounds=bounds, t0=t0)
+    sol = _iterate_any(problem, X0, U0, params, options, start_ok=inputs_ok & bounds_ok,
+                       fixed_iterations=fixed_iterations, bounds=bounds, t0=t0)
     # A non-finite start returns finite, unchanged inputs and status NONFINITE, so that a
     # vmapped batch survives one bad member; invalid bounds give INVALID_BOUNDS likewise.
     bad = sol.status == Status.NONFINITE
@@ -307,7 +330,7 @@ def _solve_from(problem: Problem, X, U, params, mu, options: Options, bounds=Non
 
     def primal(x0, warm, params, bounds, t0):
         X, U, mu, ok = warm
-        return iterate(problem, X.at[0].set(x0), U, params, options, mu=mu, start_ok=ok, bounds=bounds, t0=t0)
+        return _iterate_any(problem, X.at[0].set(x0), U, params, options, mu=mu, start_ok=ok, bounds=bounds, t0=t0)
 
     sol = implicit_solution(primal, problem, X_safe[0], (X_safe, U_safe, mu, ok), params, bounds, t0)
     bad = sol.status == Status.NONFINITE

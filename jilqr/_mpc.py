@@ -90,12 +90,16 @@ class MPCState(NamedTuple):
     - `U`: (N, m) warm-start plan inputs.
     - `K`: (N, m, n) gains of the last solve, aligned with the plan.
     - `x`: (n,) measured plant state.
+    - `constraints`: for a problem with general constraints, the (multipliers, penalties)
+      of the last solve (`jilqr.Multipliers` each), shifted one stage like the plan: the
+      next step's augmented Lagrangian starts from them. ``None`` otherwise.
     """
 
     X: jax.Array
     U: jax.Array
     K: jax.Array
     x: jax.Array
+    constraints: tuple | None = None
 
 
 class StepInfo(NamedTuple):
@@ -136,7 +140,12 @@ def init_state(problem: Problem, x0, U0, params) -> MPCState:
     """The first plan: the rollout of U0 from x0."""
     X, _ = rollout(problem, x0, U0, params)
     N, m = U0.shape
-    return MPCState(X=X, U=U0, K=jnp.zeros((N, m, x0.shape[0]), X.dtype), x=x0)
+    cons = None
+    if problem.constrained:  # zero multipliers, zero penalties (= ALOptions.penalty_init)
+        from ._constrained import initial_multipliers
+
+        cons = initial_multipliers(problem, X, U0, params)
+    return MPCState(X=X, U=U0, K=jnp.zeros((N, m, x0.shape[0]), X.dtype), x=x0, constraints=cons)
 
 
 def _last_accepted_alpha(history, iterations):
@@ -166,8 +175,14 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
     N = state.U.shape[0]
     plant_params = params if plant_params is None else plant_params
     # (a) optimize from the warm start, mu reset
+    cons = state.constraints
     sol = iterate_implicit(problem, state.X, state.U, params, options.solver, mu=options.solver.mu_init,
-                           bounds=bounds, t0=t)
+                           bounds=bounds, t0=t, multipliers=None if cons is None else cons[0],
+                           penalties=None if cons is None else cons[1])
+    if sol.constraints is not None:  # shift the multipliers and penalties like the plan
+        from ._constrained import shift_multipliers
+
+        cons = (shift_multipliers(sol.constraints.multipliers), shift_multipliers(sol.constraints.penalties))
     # (b) apply the first input, with noise, to the plant
     u = sol.U[0] + noise_std * jax.random.normal(key, sol.U[0].shape, sol.U.dtype)
     if bounds is not None:
@@ -186,7 +201,7 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
     if options.overwrite_first_input:
         U_shift = U_shift.at[0].set(sol.U[0])
     if options.warm_start == "shift":
-        new = MPCState(X=X_shift.at[0].set(x_next), U=U_shift, K=K_shift, x=x_next)
+        new = MPCState(X=X_shift.at[0].set(x_next), U=U_shift, K=K_shift, x=x_next, constraints=cons)
     else:
         K = K_shift
         if options.feedback_gains == "fresh":
@@ -202,7 +217,7 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
         ok = jnp.all(jnp.isfinite(X_new)) & jnp.all(jnp.isfinite(U_new))
         X_fallback = X_shift.at[0].set(x_next)
         new = MPCState(
-            X=jnp.where(ok, X_new, X_fallback), U=jnp.where(ok, U_new, U_shift), K=K, x=x_next
+            X=jnp.where(ok, X_new, X_fallback), U=jnp.where(ok, U_new, U_shift), K=K, x=x_next, constraints=cons
         )
     info = StepInfo(
         x=x_next,

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 
 from ._boxqp import BoxQPOptions
+from ._constrained import ALOptions
 
 _TASSA_ALPHAS = tuple(float(a) for a in 10.0 ** np.linspace(0.0, -3.0, 11))
 
@@ -35,6 +36,8 @@ class Options:
       as in the paper, trajax and Crocoddyl) or ``"exact"`` (DDP: adds V'_x . f_zz to Q_xx,
       Q_uu and Q_ux, computed as the Hessian in z of the scalar V'_x^T f(x, u)).
     - `qp`: `BoxQPOptions` of the projected-Newton box QP used with input bounds and m > 1.
+    - `constraints`: `ALOptions` of the augmented Lagrangian, used by problems with
+      general constraints (`Problem(..., inequality=..., equality=...)`).
     """
 
     max_iterations: int = 200
@@ -49,6 +52,7 @@ class Options:
     line_search: str = "parallel"
     hessian: str = "gauss-newton"
     qp: BoxQPOptions = BoxQPOptions()
+    constraints: ALOptions = ALOptions()
 
     def __post_init__(self):
         object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
@@ -64,6 +68,8 @@ class Options:
             raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
         if not isinstance(self.qp, BoxQPOptions):
             raise TypeError(f"qp must be a jilqr.BoxQPOptions, got {type(self.qp).__name__}")
+        if not isinstance(self.constraints, ALOptions):
+            raise TypeError(f"constraints must be a jilqr.ALOptions, got {type(self.constraints).__name__}")
         if self.delta_0 <= 1:
             raise ValueError(f"delta_0 must be > 1, got {self.delta_0}")
 

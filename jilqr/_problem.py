@@ -28,6 +28,13 @@ class Problem:
     taken with `jax.jacfwd` / `jax.hessian`; nobody writes them by hand. A `Problem` is
     hashable (by the identity of its functions) and is a static argument of `jax.jit`.
 
+    Constraints (optional keywords): `inequality(x, u, params) -> (p,)`, each <= 0 at
+    every stage i = 0..N-1; `equality(x, u, params) -> (q,)`, == 0 at every stage;
+    `final_inequality(x, params)`, `final_equality(x, params)` on x_N (with
+    ``time_varying=True`` they take t too, like the costs). A constrained problem is solved
+    by an augmented Lagrangian around iLQR (`jilqr.ALOptions`); input box limits stay in
+    `bounds=`.
+
     Build a `Problem` once and reuse it: a new `Problem` made from freshly created
     functions (a lambda or closure re-created in a loop) is a new static argument, so every
     solve with it compiles again and the compilation cache grows. Pass the numbers that
@@ -39,6 +46,18 @@ class Problem:
     running_cost: Callable[..., Any]
     final_cost: Callable[..., Any]
     time_varying: bool = dataclasses.field(default=False, kw_only=True)
+    # General constraints (augmented Lagrangian, jilqr/_constrained.py): stage functions
+    # (x, u, params) -> (p,) with g <= 0 / h == 0 at i = 0..N-1, final ones (x, params) on x_N.
+    inequality: Callable[..., Any] | None = dataclasses.field(default=None, kw_only=True)
+    equality: Callable[..., Any] | None = dataclasses.field(default=None, kw_only=True)
+    final_inequality: Callable[..., Any] | None = dataclasses.field(default=None, kw_only=True)
+    final_equality: Callable[..., Any] | None = dataclasses.field(default=None, kw_only=True)
+
+    @property
+    def constrained(self) -> bool:
+        """Whether the problem has general (state / input) constraints."""
+        return any(c is not None for c in (self.inequality, self.equality, self.final_inequality,
+                                           self.final_equality))
 
     # The solver calls these: one signature, with t, for both kinds of problem.
     def f(self, x, u, t, params):
@@ -188,6 +207,16 @@ def validate(problem: Problem, x0, U0, params):
             f"final_cost({sig_f}) must return a scalar of shape (), got "
             f"{getattr(out, 'shape', type(out))}"
         )
+    for name, fun, args, sg in (("inequality", problem.inequality, f_args, sig),
+                                ("equality", problem.equality, f_args, sig),
+                                ("final_inequality", problem.final_inequality, lf_args, sig_f),
+                                ("final_equality", problem.final_equality, lf_args, sig_f)):
+        if fun is None:
+            continue
+        out = _eval_user(name, sg, fun, args)
+        if getattr(out, "ndim", None) != 1:
+            raise ValueError(f"{name}({sg}) must return a 1-D array of shape (p,), got "
+                             f"{getattr(out, 'shape', type(out))}")
     return x0.astype(dtype), U0.astype(dtype)
 
 

@@ -18,6 +18,7 @@ class Status(enum.IntEnum):
     REGULARIZATION_LIMIT = 2
     NONFINITE = 3
     INVALID_BOUNDS = 4
+    CONSTRAINT_VIOLATION = 5
 
     @classmethod
     def name_of(cls, code) -> str:
@@ -55,6 +56,11 @@ _MESSAGES = {
     Status.INVALID_BOUNDS: (
         "invalid_bounds: some input bound is NaN, lower > upper, lower = +inf or upper = -inf; "
         "nothing was optimized (the returned U0 is clipped to the valid entries)"
+    ),
+    Status.CONSTRAINT_VIOLATION: (
+        "constraint_violation: the augmented Lagrangian stopped at ALOptions.max_outer_iterations "
+        "(or the penalty cap) with the constraint violation still above ALOptions.tol (an "
+        "infeasible problem, or raise max_outer_iterations / penalty_max)"
     ),
 }
 
@@ -119,6 +125,35 @@ class History(NamedTuple):
         return History(nan, nan, nan, nan, nan, jnp.zeros((max_iterations,), bool))
 
 
+class Multipliers(NamedTuple):
+    """Per-constraint arrays of a constrained problem: `inequality` (N, p), `equality`
+    (N, q), `final_inequality` (p_f,), `final_equality` (q_f,); absent constraints have
+    zero-size arrays."""
+
+    inequality: jax.Array
+    equality: jax.Array
+    final_inequality: jax.Array
+    final_equality: jax.Array
+
+
+class ConstraintInfo(NamedTuple):
+    """What the augmented Lagrangian returns (`Solution.constraints`).
+
+    - `violation`: the largest violation over all constraints and stages: max(g, 0) for
+      inequalities, |h| for equalities, of the returned (X, U).
+    - `multipliers`: `Multipliers` (inequality ones >= 0).
+    - `penalties`: `Multipliers`-shaped penalties rho.
+    - `outer_iterations`: augmented Lagrangian (multiplier update) iterations.
+    - `inner_iterations`: total iLQR iterations over all outer iterations.
+    """
+
+    violation: jax.Array
+    multipliers: Multipliers
+    penalties: Multipliers
+    outer_iterations: jax.Array
+    inner_iterations: jax.Array
+
+
 class Solution(NamedTuple):
     """The result of `jilqr.solve`.
 
@@ -132,7 +167,9 @@ class Solution(NamedTuple):
     - `converged`: bool, ``status == Status.CONVERGED``.
     - `status`: int32 code, see `Status`.
     - `mu`: final regularization.
-    - `history`: per-iteration `History`.
+    - `history`: per-iteration `History` (of the last inner solve for a constrained problem).
+    - `constraints`: a `ConstraintInfo` for a problem with constraints (augmented
+      Lagrangian), ``None`` otherwise. `iterations` then counts all inner iLQR iterations.
     """
 
     X: jax.Array
@@ -145,6 +182,7 @@ class Solution(NamedTuple):
     status: jax.Array
     mu: jax.Array
     history: History
+    constraints: "ConstraintInfo | None" = None
 
     @property
     def status_name(self) -> str:
