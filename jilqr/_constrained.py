@@ -331,6 +331,7 @@ def constrained_tangent(problem: Problem, sol: Solution, x0, params, x0_dot, par
     vals = cons(x0, u, params)
     act_c = active_constraints(constraint_values(problem, sol.X, U, params, t0), sol.constraints.multipliers,
                                active_tol)
+    act_c = act_c & jnp.any(A != 0, axis=1)  # a constraint that does not depend on U (e.g. 0 = 0) is not held
 
     def theta_terms(x0_dot, params_dot):
         if has_p:
