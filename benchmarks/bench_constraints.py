@@ -116,7 +116,7 @@ def cases(quick: bool):
         U_ref = 3.0 * jnp.sin(jnp.linspace(0.0, 6.0, N))[:, None]
         X_ref, _ = jilqr.rollout(acrobot.SMOOTH_ABS, x0, U_ref, params)
         params = params._replace(cost=params.cost._replace(x_des=X_ref[-1]))
-        out.append((f"acrobot, |q2| <= 2.5 + x_N = x_goal (N={N})", ACROBOT, x0, jnp.zeros((N, 1)), params))
+        out.append((f"acrobot, abs(q2) <= 2.5 + x_N = x_goal (N={N})", ACROBOT, x0, jnp.zeros((N, 1)), params))
     return out
 
 
@@ -152,6 +152,20 @@ def run(quick: bool = False, repeat: int = 3):
     return rows
 
 
+def mpc_warm(steps: int = 15):
+    """Inner iLQR iterations per MPC step of the point mass (obstacle, input limits, exact
+    goal), multipliers and penalties carried and shifted between steps."""
+    params = {"obstacle": jnp.array([1.0, 0.15]), "radius": jnp.asarray(0.4), "goal": jnp.array([2.0, 0.3, 0.0, 0.0])}
+    opts = jilqr.MPCOptions(solver=jilqr.Options(tol=1e-8, max_iterations=200), max_steps=steps)
+    res = jilqr.mpc.run(POINT_MASS, jnp.zeros(4), jnp.zeros((25, 2)), params, options=opts)
+    it = np.asarray(res.log.iterations)[:steps]
+    status = [jilqr.Status.name_of(s) for s in np.asarray(res.log.status)[:steps]]
+    out = {"steps": steps, "inner_iterations": it.tolist(), "cold": int(it[0]),
+           "warm_median": float(np.median(it[1:])), "warm_max": int(it[1:].max()), "status": status}
+    print(out, flush=True)
+    return out
+
+
 def table(rows) -> str:
     lines = ["| problem | schedule | status | outer | inner | violation | cost | solve (s) |",
              "|---|---|---|---|---|---|---|---|"]
@@ -167,8 +181,9 @@ def main():
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     rows = run(args.quick)
+    mpc = mpc_warm()
     info = machine_info()
-    pathlib.Path(args.out).write_text(json.dumps({"machine": info, "rows": rows}, indent=1, default=str))
+    pathlib.Path(args.out).write_text(json.dumps({"machine": info, "rows": rows, "mpc": mpc}, indent=1, default=str))
     print(table(rows))
 
 

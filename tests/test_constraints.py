@@ -433,3 +433,12 @@ def test_acrobot_swingup_exact_upright():
     assert float(jnp.max(jnp.abs(acrobot.state_error(X[-1], params.cost.x_des)))) <= 1e-6
     free = jilqr.solve(acrobot.SMOOTH_ABS, x0, jnp.zeros((N, 1)), params, opts)
     assert float(cost) >= float(free.cost) - 1e-9
+
+
+@pytest.mark.slow
+def test_sweep_accepts_constrained_problem():
+    opts = jilqr.MPCOptions(solver=jilqr.Options(tol=1e-6, max_iterations=30), max_steps=3)
+    res = jilqr.sweep(PM, X0_PM, PM_PARAMS, seeds=(0, 1), noise_stds=(0.0, 0.01), inits=("zero",), horizon=N_PM,
+                      m=2, options=opts, batch=4)
+    assert np.all(np.asarray(res.stats.steps) == 3)
+    assert np.all(np.isfinite(np.asarray(res.stats.final_error)) | np.isnan(np.asarray(res.stats.final_error)))
