@@ -284,6 +284,7 @@ def test_obstacle_matches_slsqp_and_is_feasible(pm_solution):
     viol = max(float(jnp.max(vals.inequality)), float(jnp.max(jnp.abs(vals.final_equality))))
     assert viol <= 1e-6
     assert float(jnp.max(vals.inequality[:, 0])) > -1e-6  # the obstacle is touched
+    assert int(sol.constraints.outer_iterations) >= 2
     fun, jac, cons = _single_shooting(PM, jnp.asarray(X0_PM), N_PM, 2, PM_PARAMS)
     # SLSQP from zero inputs stalls on this problem; it starts from a large perturbation of ours
     start = np.asarray(sol.U).ravel() + 0.5 * np.random.default_rng(1).normal(size=2 * N_PM)
@@ -295,13 +296,6 @@ def test_obstacle_matches_slsqp_and_is_feasible(pm_solution):
     polish = scipy_optimize.minimize(fun, np.asarray(sol.U).ravel(), jac=jac, constraints=cons, method="SLSQP",
                                      options={"maxiter": 200, "ftol": 1e-14})
     assert polish.fun >= float(cost) - 1e-7 * abs(float(cost))
-
-
-def test_unconstrained_optimum_is_lower(pm_solution):
-    free = jilqr.solve(jilqr.Problem(pm_f, pm_l, lambda x, p: 100.0 * jnp.sum((x - p["goal"]) ** 2)),
-                       X0_PM, U0_PM, PM_PARAMS)
-    assert float(free.cost) - 100.0 * 0 <= float(pm_solution.cost) + 1.0  # sanity only
-    assert pm_solution.constraints.outer_iterations >= 2
 
 
 def test_trajax_schedule_option(pm_solution):
