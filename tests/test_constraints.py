@@ -422,10 +422,11 @@ def test_acrobot_swingup_exact_upright():
     params = acrobot.default_params(jnp.float64)
     x0 = acrobot.x0(jnp.float64)
     opts = jilqr.Options(tol=1e-8, max_iterations=300)
-    sol = jilqr.solve(ACRO_EXACT, x0, jnp.zeros((N, 1)), params, opts)
+    free = jilqr.solve(acrobot.SMOOTH_ABS, x0, jnp.zeros((N, 1)), params, opts)
+    sol = jilqr.solve(ACRO_EXACT, x0, free.U, params, opts)  # warm: the unconstrained swing-up
+    assert sol.status == jilqr.Status.CONVERGED, sol.message
     X, cost = jilqr.rollout(ACRO_EXACT, x0, sol.U, params)
     assert float(jnp.max(jnp.abs(acrobot.state_error(X[-1], params.cost.x_des)))) <= 1e-6
-    free = jilqr.solve(acrobot.SMOOTH_ABS, x0, jnp.zeros((N, 1)), params, opts)
     assert float(cost) >= float(free.cost) - 1e-9
 
 
