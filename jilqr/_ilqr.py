@@ -273,6 +273,11 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
       is not known at trace time and ``throw=True`` raises `ValueError`; keep the default
       ``throw=False`` there and check `status`.
 
+    A problem with general constraints (`Problem(..., inequality=, equality=, ...)`) is
+    solved by the augmented Lagrangian of `options.constraints` (`jilqr.ALOptions`) around
+    these iterations, in the same jitted program; `sol.constraints` then holds the violation,
+    multipliers, penalties and iteration counts (docs/constraints.md). `bounds` combine with it.
+
     **Returns** a `jilqr.Solution`. Works with and without `jax.jit` and under `jax.vmap`
     (over x0, U0, params and bounds). Shape errors raise `ValueError` at trace time (an error
     raised by the problem's own functions is re-raised naming the function and the shapes

@@ -170,6 +170,10 @@ def test_lq_equality_matches_dense_kkt(tight):
     lam = np.concatenate([np.asarray(sol.constraints.multipliers.equality).ravel(),
                           np.asarray(sol.constraints.multipliers.final_equality)])
     np.testing.assert_allclose(lam, nu, atol=1e-5)
+    # a non-finite x0 gives the status and finite outputs (same compilation)
+    bad = jilqr.solve(LQ_PROBLEM, X0_LQ * np.nan, jnp.zeros((N_LQ, m_LQ)), p, tight)
+    assert bad.status == jilqr.Status.NONFINITE
+    assert np.all(np.isfinite(np.asarray(bad.U))) and np.all(np.isfinite(np.asarray(bad.X)))
 
 
 def test_lq_inequality_matches_active_set_certificate(tight):
