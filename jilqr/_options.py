@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 
 from ._boxqp import BoxQPOptions
+from ._constrained import ALOptions
 
 _TASSA_ALPHAS = tuple(float(a) for a in 10.0 ** np.linspace(0.0, -3.0, 11))
 
@@ -42,6 +43,8 @@ class Options:
       mu == 0; iterations with mu > 0 run the sequential pass (the regularized value update
       has no parallel form, `jilqr._parallel_lqr`). It needs l_uu positive definite and
       does not support input bounds or ``hessian="exact"`` (NotImplementedError).
+    - `constraints`: `ALOptions` of the augmented Lagrangian, used by problems with
+      general constraints (`Problem(..., inequality=..., equality=...)`).
     """
 
     max_iterations: int = 200
@@ -57,6 +60,7 @@ class Options:
     hessian: str = "gauss-newton"
     qp: BoxQPOptions = BoxQPOptions()
     backward_pass: str = "sequential"
+    constraints: ALOptions = ALOptions()
 
     def __post_init__(self):
         object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
@@ -77,6 +81,8 @@ class Options:
                                       "term depends on V'_x inside the recursion); use backward_pass='sequential'")
         if not isinstance(self.qp, BoxQPOptions):
             raise TypeError(f"qp must be a jilqr.BoxQPOptions, got {type(self.qp).__name__}")
+        if not isinstance(self.constraints, ALOptions):
+            raise TypeError(f"constraints must be a jilqr.ALOptions, got {type(self.constraints).__name__}")
         if self.delta_0 <= 1:
             raise ValueError(f"delta_0 must be > 1, got {self.delta_0}")
 
