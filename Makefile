@@ -16,8 +16,10 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/jilqr swingup --out demo_out --json demo_out/summary.json
 
+# Two workers (the test machines have 2 cores; the suite is bound by XLA compilation),
+# one test file per worker so that module-scoped jitted fixtures compile once.
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" -n 2 --dist loadfile
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q
