@@ -150,6 +150,7 @@ def test_throw_raises_on_failure_eagerly_and_refuses_tracing():
         jax.vmap(lambda x0: jilqr.solve(PENDULUM, x0, U0, p, ONE, throw=True))(jnp.zeros((2, 2)))
 
 
+@pytest.mark.slow  # long (compile-bound); run by make test-all
 def test_mpc_throw():
     p = pendulum_params()
     U0 = jnp.zeros((N, 1))

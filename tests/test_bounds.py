@@ -379,6 +379,7 @@ def test_exact_hessian_backward_pass_at_a_stationary_point():
     assert np.max(np.abs(np.asarray(gn.K) - np.asarray(fac.K))) > 1e-4
 
 
+@pytest.mark.slow  # long (compile-bound); run by make test-all
 def test_exact_hessian_converges_to_the_same_solution():
     p = pendulum_params()
     N = 30
@@ -393,6 +394,7 @@ def test_unrolled_adjoint_with_bounds_and_several_inputs_is_not_supported():
         jilqr.solve(TWO, jnp.zeros(4), jnp.zeros((5, 2)), None, bounds=(-1.0, 1.0), adjoint=jilqr.UnrolledAdjoint())
 
 
+@pytest.mark.slow  # long (compile-bound); run by make test-all
 def test_unrolled_adjoint_with_bounds_m1_matches_implicit():
     p = pendulum_params()
     N = 20
