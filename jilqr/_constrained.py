@@ -214,7 +214,7 @@ def initial_multipliers(problem: Problem, X, U, params, t0=0):
 
 
 def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=None, bounds=None, t0=0,
-               multipliers=None, penalties=None) -> Solution:
+               multipliers=None, penalties=None, active=None) -> Solution:
     """The augmented Lagrangian from (X, U): `iterate` on the augmented problem inside a
     `lax.while_loop` over multiplier and penalty updates. Traceable. `multipliers`,
     `penalties`: warm starts (`Multipliers`; a penalty <= 0 means `penalty_init`)."""
@@ -236,12 +236,12 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
 
     def inner(X, U, lam, rho):
         P = ALParams(params, t0, lam, rho)
-        return iterate(aug, X, U, P, options, mu=mu, start_ok=start_ok, bounds=bounds, t0=t0)
+        return iterate(aug, X, U, P, options, mu=mu, start_ok=start_ok, bounds=bounds, t0=t0, active=active)
 
     sol_shape = jax.eval_shape(inner, X, U, lam0, rho0)
     sol0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), sol_shape)._replace(X=X, U=U)
     init = _Carry(sol0, lam0, rho0, viol0, max_violation(viol0), jnp.asarray(0, jnp.int32),
-                  jnp.asarray(0, jnp.int32), jnp.array(False))
+                  jnp.asarray(0, jnp.int32), jnp.array(False) if active is None else ~active)
 
     def body(c: _Carry) -> _Carry:
         sol = inner(c.sol.X, c.sol.U, c.lam, c.rho)

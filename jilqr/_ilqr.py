@@ -15,6 +15,7 @@ from ._linesearch import LineSearchResult, line_search
 from ._lqr import backward_pass
 from ._options import Options
 from . import _bounds
+from ._batching import update_if
 from ._problem import (Derivatives, Problem, derivatives, dynamics_curvature, note_problem, rollout, stage_times,
                        trajectory_cost, validate)
 from ._solution import THROW_TRACED, History, Solution, SolveError, Status, is_traced
@@ -58,7 +59,7 @@ def _decrease_mu(mu, delta, options: Options):
 
 
 def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_ok=None,
-            fixed_iterations: bool = False, bounds=None, t0=0) -> Solution:
+            fixed_iterations: bool = False, bounds=None, t0=0, active=None) -> Solution:
     """Run iLQR from the trajectory (X, U), which need not be dynamically consistent.
 
     The starting cost is the cost of (X, U) as given (the paper's MPC uses stitched
@@ -67,7 +68,14 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     (finished steps pass through) instead of the `lax.while_loop`, so that reverse-mode
     autodiff can go through the iterations (`UnrolledAdjoint`). `bounds`: ``None`` or
     (lower, upper), each (N, m), with U already inside them (control-limited iLQR). `t0`:
-    the absolute stage index of U[0] (time-varying problems).
+    the absolute stage index of U[0] (time-varying problems). `active`: a bool; False runs
+    no iteration (for members of a vmapped batch that have nothing to do: an MPC run that
+    has reached its goal).
+
+    Under `vmap`, the loop and its branches decide once per batch (`_batching`): members
+    that have converged do not pay for the iterations of the others, and a branch runs only
+    for the members that take it. The unrolled path (`fixed_iterations`) keeps `lax.cond`,
+    which reverse mode can differentiate.
     """
     N, m = U.shape
     n = X.shape[-1]
@@ -92,16 +100,16 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         delta=jnp.asarray(1.0, dtype),
         iteration=jnp.asarray(0, jnp.int32),
         status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
-        done=~ok0,
+        done=~ok0 if active is None else ~ok0 | ~active,
         history=History.empty(options.max_iterations, dtype),
     )
+    batched = options.batch_decisions and not fixed_iterations
 
-    def body(c: _Carry) -> _Carry:
+    def body(c: _Carry, params, bounds, t0) -> _Carry:
         # Derivatives are computed lazily, at the start of the iteration that needs them:
         # never twice for one trajectory, and never for the trajectory a solve returns.
-        derivs = jax.lax.cond(
-            c.stale, lambda: derivatives(problem, c.X, c.U, params, t0), lambda: c.derivs
-        )
+        derivs = update_if(c.stale, lambda _, X, U, p, t0: derivatives(problem, X, U, p, t0), c.derivs,
+                           c.X, c.U, params, t0, batched=batched, compact=False)
         dbounds = None if bounds is None else (bounds[0] - c.U, bounds[1] - c.U)
         second = None
         if options.hessian == "exact":
@@ -117,15 +125,13 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
             bp = sequential()
         expected_full = -(bp.dV1 + bp.dV2)
 
-        def rejected():
-            nan = jnp.asarray(jnp.nan, dtype)
-            return LineSearchResult(c.X, c.U, c.cost, nan, nan, jnp.array(False))
-
-        ls = jax.lax.cond(
+        nan = jnp.asarray(jnp.nan, dtype)
+        ls = update_if(
             bp.ok,
-            lambda: line_search(problem, c.X, c.U, bp.K, bp.k, c.cost, bp.dV1, bp.dV2, params, options, bounds, t0),
-            rejected,
-        )
+            lambda _, X, U, K, k, cost, dV1, dV2, p, b, t0: line_search(problem, X, U, K, k, cost, dV1, dV2, p,
+                                                                       options, b, t0, batched=batched),
+            LineSearchResult(c.X, c.U, c.cost, nan, nan, jnp.array(False)),
+            c.X, c.U, bp.K, bp.k, c.cost, bp.dV1, bp.dV2, params, bounds, t0, batched=batched, compact=False)
         accepted = bp.ok & ls.found
         dcost = c.cost - ls.cost
         mu_up, delta_up = _increase_mu(c.mu, c.delta, options)
@@ -172,10 +178,11 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         )
 
     if fixed_iterations:
-        c, _ = jax.lax.scan(lambda c, _: (jax.lax.cond(c.done, lambda c: c, body, c), None), init,
-                            length=options.max_iterations)
+        c, _ = jax.lax.scan(lambda c, _: (jax.lax.cond(c.done, lambda c: c, lambda c: body(c, params, bounds, t0), c),
+                                          None), init, length=options.max_iterations)
     else:
-        c = jax.lax.while_loop(lambda c: ~c.done, body, init)
+        c = jax.lax.while_loop(lambda c: ~c.done, lambda c: update_if(~c.done, body, c, params, bounds, t0,
+                                                                              batched=batched), init)
     return Solution(
         X=c.X,
         U=c.U,
@@ -211,16 +218,17 @@ _UNROLLED_CONSTRAINED = (
 
 
 def iterate_implicit(problem: Problem, X, U, params, options: Options, *, mu=None, bounds=None,
-                     t0=0, multipliers=None, penalties=None) -> Solution:
+                     t0=0, multipliers=None, penalties=None, active=None) -> Solution:
     """`iterate`, differentiable by `ImplicitAdjoint`'s rule in X[0], params and bounds (the
     warm start X[1:], U gets zero derivatives). For gradients through MPC. For a constrained
-    problem the augmented Lagrangian, warm-started from `multipliers` and `penalties`."""
+    problem the augmented Lagrangian, warm-started from `multipliers` and `penalties`.
+    `active=False` runs no iteration (see `iterate`)."""
 
     def primal(x0, warm, params, bounds, t0):
         return _iterate_any(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu, bounds=bounds, t0=t0,
-                            multipliers=warm[2], penalties=warm[3])
+                            multipliers=warm[2], penalties=warm[3], active=warm[4])
 
-    return implicit_solution(primal, problem, X[0], (X, U, multipliers, penalties), params, bounds,
+    return implicit_solution(primal, problem, X[0], (X, U, multipliers, penalties, active), params, bounds,
                              jnp.asarray(t0, jnp.int32))
 
 

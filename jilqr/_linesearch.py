@@ -7,6 +7,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._batching import update_if
 from ._options import Options
 from ._problem import Problem, stage_times
 
@@ -74,9 +75,12 @@ def _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, 
     )
 
 
-def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, options: Options, bounds=None, t0=0):
+def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, options: Options, bounds=None, t0=0,
+                batched: bool = True):
     """Pick the largest alpha of `options.alphas` whose step is acceptable (inputs clipped
-    to `bounds` when given)."""
+    to `bounds` when given). The staged search's fallback is a `_batching.update_if`: under
+    vmap it runs only for the members whose full step failed (`batched=False`: a plain
+    `lax.cond`, for reverse-mode autodiff)."""
     dtype = X.dtype
     alphas = jnp.asarray(options.alphas, dtype)
     if options.line_search == "parallel" or len(options.alphas) == 1:
@@ -87,8 +91,9 @@ def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, option
     expected1 = -(alphas[0] * dV1 + alphas[0] ** 2 * dV2)
     ok1 = _acceptable(cost_old, cost1[None], expected1[None], options)[0]
     full = LineSearchResult(X1, U1, cost1, alphas[0], expected1, ok1)
-    def rest():
-        r = _parallel(problem, X, U, K, k, alphas[1:], cost_old, dV1, dV2, params, options, bounds, t0)
-        return r._replace(expected_reduction=jnp.where(r.found, r.expected_reduction, expected1))
 
-    return jax.lax.cond(ok1, lambda: full, rest)
+    def rest(full, X, U, K, k, cost_old, dV1, dV2, params, bounds, t0):
+        r = _parallel(problem, X, U, K, k, alphas[1:], cost_old, dV1, dV2, params, options, bounds, t0)
+        return r._replace(expected_reduction=jnp.where(r.found, r.expected_reduction, full.expected_reduction))
+
+    return update_if(~ok1, rest, full, X, U, K, k, cost_old, dV1, dV2, params, bounds, t0, batched=batched)

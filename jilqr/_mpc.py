@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _bounds, _deprecation
+from ._batching import update_if
 from ._ilqr import iterate_implicit
 from ._linesearch import forward_pass
 from ._lqr import backward_pass
@@ -201,7 +202,7 @@ def _last_accepted_alpha(history, iterations):
 
 
 def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPCOptions,
-         plant: Callable | None = None, plant_params=None, bounds=None, t=0):
+         plant: Callable | None = None, plant_params=None, bounds=None, t=0, active=None):
     """One MPC step; returns (next MPCState, StepInfo, Solution). Traceable.
 
     `t`: the index of this MPC step (int, traced). The step's solve starts at stage t0 = t,
@@ -215,6 +216,10 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
 
     Differentiable: each solve by implicit differentiation in the measured state and
     `params` (the warm start gets zero derivatives), the rest by plain autodiff.
+
+    `active`: ``None`` or a bool; False skips the solve's iterations (the plan is applied as
+    it is). The closed loop passes ``~done``: under `vmap` a run that has reached its goal
+    then costs the others no iLQR iterations (its results are discarded anyway).
     """
     t = jnp.asarray(t, jnp.int32)
     N = state.U.shape[0]
@@ -223,7 +228,7 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
     cons = state.constraints
     sol = iterate_implicit(problem, state.X, state.U, params, options.solver, mu=options.solver.mu_init,
                            bounds=bounds, t0=t, multipliers=None if cons is None else cons[0],
-                           penalties=None if cons is None else cons[1])
+                           penalties=None if cons is None else cons[1], active=active)
     if sol.constraints is not None:  # shift the multipliers and penalties like the plan
         from ._constrained import shift_multipliers
 
@@ -256,9 +261,18 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
             K = jnp.where(bp.ok, bp.K, K_shift)
         elif options.feedback_gains == "none":
             K = jnp.zeros_like(K_shift)
-        zero_k = jnp.zeros_like(U_shift)
-        X_new, U_new, _ = forward_pass(problem, X_shift, U_shift, K, zero_k, 0.0, params, x_start=x_next,
-                                       bounds=bounds, t0=t + 1)
+
+        def feedback(_, X_shift, U_shift, K, params, x_next, bounds, t1):
+            X, U, _ = forward_pass(problem, X_shift, U_shift, K, jnp.zeros_like(U_shift), 0.0, params,
+                                   x_start=x_next, bounds=bounds, t0=t1)
+            return X, U
+
+        fb_args = (X_shift, U_shift, K, params, x_next, bounds, t + 1)
+        if active is None:
+            X_new, U_new = feedback(None, *fb_args)
+        else:  # a finished member of a vmapped batch skips it (its step is discarded)
+            X_new, U_new = update_if(active, feedback, (X_shift.at[0].set(x_next), U_shift), *fb_args,
+                                     batched=options.solver.batch_decisions)
         ok = jnp.all(jnp.isfinite(X_new)) & jnp.all(jnp.isfinite(U_new))
         X_fallback = X_shift.at[0].set(x_next)
         new = MPCState(
@@ -369,7 +383,8 @@ def _loop_advance(problem, carry: LoopCarry, stop_at, params, key, noise_std, op
 
     def body(c: LoopCarry) -> LoopCarry:
         k = jax.random.fold_in(key, c.step)  # chunking-independent noise
-        state, info, _ = step(problem, c.state, params, k, noise_std, options, plant, plant_params, bounds, c.step)
+        state, info, _ = step(problem, c.state, params, k, noise_std, options, plant, plant_params, bounds, c.step,
+                              active=~c.done)
         i = c.step
         log = c.log
         log = MPCLog(

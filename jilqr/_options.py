@@ -45,6 +45,13 @@ class Options:
       does not support input bounds or ``hessian="exact"`` (NotImplementedError).
     - `constraints`: `ALOptions` of the augmented Lagrangian, used by problems with
       general constraints (`Problem(..., inequality=..., equality=...)`).
+    - `batch_decisions`: under `jax.vmap`, take the loop's decisions once per batch
+      (default True, `jilqr._batching`): a member that has converged pays for no further
+      iteration of the others, the lazy derivatives and the staged line search's fallback
+      run only for the members that need them, and nothing runs when none does. The
+      results equal the single runs bit for bit either way. False gives plain `vmap`
+      semantics (`lax.cond` becomes `select`: every member runs both branches, and every
+      iteration until the slowest member converges), kept for comparison.
     """
 
     max_iterations: int = 200
@@ -61,6 +68,7 @@ class Options:
     qp: BoxQPOptions = BoxQPOptions()
     backward_pass: str = "sequential"
     constraints: ALOptions = ALOptions()
+    batch_decisions: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))
