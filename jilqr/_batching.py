@@ -40,14 +40,18 @@ def chunk_size(batch: int) -> int:
     return max(1, batch // 8)
 
 
-def masked_update(active, fn, state, *args, compact: bool = True):
+def masked_update(active, fn, state, *args, compact: bool = True, unbatched_active: bool = False):
     """``fn(state, *args)`` if `active` else `state`; under `vmap`, only the active members
     pay (see the module docstring). `fn` returns a pytree like `state`. `compact=False`
     drops the sub-batch branch (fewer compiled copies of `fn`, for an `fn` that nearly every
-    member needs whenever any does)."""
+    member needs whenever any does). `unbatched_active=True`: the caller guarantees that an
+    unbatched `active` is True (a `while_loop` body under its own condition), and one member
+    runs ``fn`` without a `lax.cond`: the program of a single run stays what it was."""
 
     @custom_vmap
     def update(active, state, args):
+        if unbatched_active:
+            return fn(state, *args)
         return jax.lax.cond(active, lambda s: fn(s, *args), lambda s: s, state)
 
     @update.def_vmap
@@ -67,11 +71,14 @@ def masked_update(active, fn, state, *args, compact: bool = True):
     return update(active, state, args)
 
 
-def update_if(active, fn, state, *args, batched: bool = True, compact: bool = True):
+def update_if(active, fn, state, *args, batched: bool = True, compact: bool = True,
+              unbatched_active: bool = False):
     """`masked_update` when `batched` (decisions once per batch under vmap), else a plain
     `lax.cond` (for paths that reverse-mode autodiff goes through)."""
     if batched:
-        return masked_update(active, fn, state, *args, compact=compact)
+        return masked_update(active, fn, state, *args, compact=compact, unbatched_active=unbatched_active)
+    if unbatched_active:
+        return fn(state, *args)
     return jax.lax.cond(active, lambda s: fn(s, *args), lambda s: s, state)
 
 

@@ -182,7 +182,8 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
                                           None), init, length=options.max_iterations)
     else:
         c = jax.lax.while_loop(lambda c: ~c.done, lambda c: update_if(~c.done, body, c, params, bounds, t0,
-                                                                              batched=batched), init)
+                                                                              batched=batched, unbatched_active=True),
+                               init)
     return Solution(
         X=c.X,
         U=c.U,

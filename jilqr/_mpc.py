@@ -267,17 +267,16 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
                                    x_start=x_next, bounds=bounds, t0=t1)
             return X, U
 
+        X_fallback = X_shift.at[0].set(x_next)
         fb_args = (X_shift, U_shift, K, params, x_next, bounds, t + 1)
         if active is None:
             X_new, U_new = feedback(None, *fb_args)
         else:  # a finished member of a vmapped batch skips it (its step is discarded)
-            X_new, U_new = update_if(active, feedback, (X_shift.at[0].set(x_next), U_shift), *fb_args,
-                                     batched=options.solver.batch_decisions)
+            X_new, U_new = update_if(active, feedback, (X_fallback, U_shift), *fb_args, batched=options.solver.batch_decisions,
+                                               unbatched_active=True)
         ok = jnp.all(jnp.isfinite(X_new)) & jnp.all(jnp.isfinite(U_new))
-        X_fallback = X_shift.at[0].set(x_next)
-        new = MPCState(
-            X=jnp.where(ok, X_new, X_fallback), U=jnp.where(ok, U_new, U_shift), K=K, x=x_next, constraints=cons
-        )
+        new = MPCState(X=jnp.where(ok, X_new, X_fallback), U=jnp.where(ok, U_new, U_shift), K=K, x=x_next,
+                       constraints=cons)
     info = StepInfo(
         x=x_next,
         u=u,
