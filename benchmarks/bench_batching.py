@@ -128,12 +128,15 @@ def main(argv=None):
     ap.add_argument("--parts", default="loops,line_search")
     ap.add_argument("--batches", default="8,32,64,256")
     ap.add_argument("--off-batch", type=int, default=64, help="batch size also run with batch_decisions off (0: none)")
+    ap.add_argument("--max-steps", type=int, default=None, help="MPC step budget (default: N + 500, to the goal)")
+    ap.add_argument("--single", type=int, default=4, help="unbatched runs (seeds 0..)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "bench_batching.json"))
     a = ap.parse_args(argv)
-    N, max_steps, n_single = (100, 30, 2) if a.quick else (1000, None, 4)
+    N, max_steps, n_single = (100, 30, 2) if a.quick else (1000, a.max_steps, a.single)
     batches = [2, 4] if a.quick else [int(b) for b in a.batches.split(",")]
     off = 4 if a.quick else a.off_batch
-    res = {"machine": machine_info(), "load_before": os.getloadavg(), "N": N, "noise_std": NOISE}
+    res = {"machine": machine_info(), "load_before": os.getloadavg(), "N": N, "noise_std": NOISE,
+           "max_steps": max_steps}
     parts = a.parts.split(",")
     if "line_search" in parts:
         res["line_search"] = line_search(N, 8 if a.quick else 64, 2 if a.quick else 3)

@@ -90,10 +90,9 @@ def pendulum_solves():
     return x0s, bounds, batched, single
 
 
-@pytest.mark.parametrize("limited", [False, True])
-def test_vmapped_solves_equal_single(pendulum_solves, limited):
-    x0s, bounds, batched, single = pendulum_solves
-    b = bounds if limited else None
+def test_vmapped_solves_equal_single(pendulum_solves):
+    """With input limits (the box-QP gains); closed loops: tests/test_sweep.py."""
+    x0s, b, batched, single = pendulum_solves
     out = batched(x0s, b)
     iters = set()
     for i in range(x0s.shape[0]):
