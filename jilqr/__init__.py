@@ -40,4 +40,5 @@ from ._sweep import compile_batch as compile_batch  # noqa: E402
 from ._sweep import run_batch as run_batch  # noqa: E402
 from ._sweep import seed_stats as seed_stats  # noqa: E402
 from ._sweep import summarize as summarize  # noqa: E402
+from ._sweep import wilson_interval as wilson_interval  # noqa: E402
 from ._sweep import sweep as sweep  # noqa: E402

@@ -102,3 +102,25 @@ def test_vmapped_solves_equal_single(pendulum_solves):
         assert int(out.iterations[i]) == int(one.iterations) and int(out.status[i]) == int(one.status)
         iters.add(int(one.iterations))
     assert len(iters) > 1  # the members finish at different iterations: the loop's mask matters
+
+
+def test_line_search_auto_and_options():
+    assert jilqr.Options().line_search == "auto"
+    assert jilqr.Options().line_search_method == "staged"
+    assert jilqr.Options(batch_decisions=False).line_search_method == "parallel"
+    assert jilqr.Options(line_search="parallel").line_search_method == "parallel"
+    with pytest.raises(ValueError, match="line_search"):
+        jilqr.Options(line_search="fast")
+
+
+def test_plain_select_semantics_give_the_same_batch(pendulum_solves):
+    """`batch_decisions=False` (plain vmap: every branch for every member) and the default
+    agree member by member, bit for bit."""
+    x0s, b, batched, _ = pendulum_solves
+    params = pendulum_params()
+    U0 = jnp.zeros((N, 1))
+    opts = jilqr.Options(line_search="staged", batch_decisions=False)
+    plain = jax.jit(jax.vmap(lambda x0: jilqr.solve(PENDULUM, x0, U0, params, opts, bounds=b)))(x0s)
+    ours = batched(x0s, b)
+    np.testing.assert_array_equal(np.asarray(plain.U), np.asarray(ours.U))
+    np.testing.assert_array_equal(np.asarray(plain.iterations), np.asarray(ours.iterations))
