@@ -414,6 +414,8 @@ def _cmd_sweep(args):
 
     from . import cli
 
+    if args.batch is None:
+        args.batch = 8 if jax.devices()[0].platform == "cpu" else 64
     r = _resolve(args)
     s, problem, horizon, dtype, params = r["system"], r["problem"], r["horizon"], r["dtype"], r["params"]
     inits, max_steps, bounds = r["inits"], r["max_steps"], r["bounds"]
@@ -495,7 +497,9 @@ def register(sub):
     sp.add_argument("--init", default=None,
                     help="comma-separated initial guesses from system,zero,sine,square (default: the system's "
                          "own; sine and square only for one-input systems)")
-    sp.add_argument("--batch", type=int, default=64, help="closed loops per vmapped call")
+    sp.add_argument("--batch", type=int, default=None,
+                    help="closed loops per vmapped call (default: 8 on a CPU, where larger batches cost more per "
+                         "run, benchmarks/RESULTS.md; 64 on other platforms)")
     sp.add_argument("--horizon", type=int, default=None, help="MPC horizon N (default: the system's; paper: 1000)")
     sp.add_argument("--max-steps", type=int, default=None,
                     help="cap on MPC steps (default: horizon + the system's budget past its MPC horizon; "
