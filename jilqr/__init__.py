@@ -32,6 +32,8 @@ __version__ = "0.1.0"
 
 from . import mpc as mpc  # noqa: E402
 from ._mpc import MPCOptions as MPCOptions  # noqa: E402
+from ._correction import DisturbanceEstimator as DisturbanceEstimator  # noqa: E402
+from ._correction import ParameterEstimator as ParameterEstimator  # noqa: E402
 from . import parts as parts  # noqa: E402
 from ._sweep import SeedStats as SeedStats  # noqa: E402
 from ._sweep import SweepPlan as SweepPlan  # noqa: E402

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _bounds, _deprecation
+from . import _bounds, _correction, _deprecation
 from ._ilqr import iterate_implicit
 from ._linesearch import forward_pass
 from ._lqr import backward_pass
@@ -67,6 +67,12 @@ class MPCOptions:
     - `error_fn`: deprecated: ``x -> scalar``, a goal test that cannot see params (a goal
       hard-coded in it ignores a changed ``params.cost.x_des``). Still works, with a
       `DeprecationWarning`; use `goal_error`. At most one of the two may be set.
+    - `correction`: online model correction (jilqr/_correction.py, docs/robustness.md):
+      ``None`` (default: the loop plans with the given model, as the paper),
+      ``jilqr.mpc.DisturbanceEstimator(...)`` (offset-free MPC) or
+      ``jilqr.mpc.ParameterEstimator(names=...)`` (online parameter estimation). The
+      estimator's state rides in `MPCState.correction`; the final one is
+      ``MPCResult.state.correction``.
     """
 
     solver: Options = Options.paper(line_search="staged")
@@ -77,8 +83,13 @@ class MPCOptions:
     goal_tol: float = 0.01
     error_fn: Callable | None = None
     goal_error: Callable | None = None
+    correction: object = None
 
     def __post_init__(self):
+        if self.correction is not None and not isinstance(
+                self.correction, (_correction.DisturbanceEstimator, _correction.ParameterEstimator)):
+            raise TypeError("MPCOptions.correction must be None, a jilqr.mpc.DisturbanceEstimator or a "
+                            f"jilqr.mpc.ParameterEstimator, got {type(self.correction).__name__}")
         if self.error_fn is not None:
             if self.goal_error is not None:
                 raise ValueError("MPCOptions: give goal_error (x, params) or the deprecated error_fn (x), not both")
@@ -138,6 +149,8 @@ class MPCState(NamedTuple):
     - `constraints`: for a problem with general constraints, the (multipliers, penalties)
       of the last solve (`jilqr.Multipliers` each), shifted one stage like the plan: the
       next step's augmented Lagrangian starts from them. ``None`` otherwise.
+    - `correction`: with ``MPCOptions.correction``, the estimator's `CorrectionState`
+      (jilqr/_correction.py); ``None`` otherwise.
     """
 
     X: jax.Array
@@ -145,6 +158,7 @@ class MPCState(NamedTuple):
     K: jax.Array
     x: jax.Array
     constraints: tuple | None = None
+    correction: _correction.CorrectionState | None = None
 
 
 class StepInfo(NamedTuple):
@@ -181,8 +195,10 @@ def initial_guess(kind, horizon: int, m: int = 1, dtype=None) -> jax.Array:
 
 
 @_deprecation.renamed_keyword("U_init", "U0")
-def init_state(problem: Problem, x0, U0, params) -> MPCState:
-    """The first plan: the rollout of U0 from x0."""
+def init_state(problem: Problem, x0, U0, params, *, correction=None) -> MPCState:
+    """The first plan: the rollout of U0 from x0. `correction`: the
+    ``MPCOptions.correction`` that `step` will run with (its estimator starts at the
+    nominal model), or ``None``."""
     X, _ = rollout(problem, x0, U0, params)
     N, m = U0.shape
     cons = None
@@ -190,7 +206,8 @@ def init_state(problem: Problem, x0, U0, params) -> MPCState:
         from ._constrained import initial_multipliers
 
         cons = initial_multipliers(problem, X, U0, params)
-    return MPCState(X=X, U=U0, K=jnp.zeros((N, m, x0.shape[0]), X.dtype), x=x0, constraints=cons)
+    est = None if correction is None else _correction.init(correction, problem, params, x0)
+    return MPCState(X=X, U=U0, K=jnp.zeros((N, m, x0.shape[0]), X.dtype), x=x0, constraints=cons, correction=est)
 
 
 def _last_accepted_alpha(history, iterations):
@@ -215,7 +232,14 @@ def step(problem: Problem, state: MPCState, params, key, noise_std, options: MPC
 
     Differentiable: each solve by implicit differentiation in the measured state and
     `params` (the warm start gets zero derivatives), the rest by plain autodiff.
+
+    With ``options.correction`` set, the step plans with the corrected model and updates
+    the estimate in ``state.correction`` (jilqr/_correction.py); `params` stay the nominal
+    model's.
     """
+    if options.correction is not None:  # model correction: plan with the corrected model
+        return _correction.corrected_step(step, problem, state, params, key, noise_std, options, plant,
+                                          plant_params, bounds, t)
     t = jnp.asarray(t, jnp.int32)
     N = state.U.shape[0]
     plant_params = params if plant_params is None else plant_params
@@ -344,7 +368,7 @@ def _loop_init(problem, x0, U_init, params, options: MPCOptions, bounds=None) ->
     S = options.steps_for(N)
     n = x0.shape[0]
     dtype = x0.dtype
-    state = init_state(problem, x0, U_init, params)
+    state = init_state(problem, x0, U_init, params, correction=options.correction)
     err = _error(options, x0, params)
     reached = _reached(options, err)
     nan = functools.partial(jnp.full, dtype=dtype, fill_value=jnp.nan)
@@ -524,7 +548,7 @@ def run_chunked(problem: Problem, x0, U0, params=None, *, key=None, noise_std=0.
 
 @functools.partial(jax.jit, static_argnames=("problem", "steps", "options", "plant"))
 def _rollout_fixed(problem, x0, U_init, params, steps, key, noise_std, options, plant, plant_params, bounds=None):
-    state = init_state(problem, x0, _bounds.project(U_init, bounds), params)
+    state = init_state(problem, x0, _bounds.project(U_init, bounds), params, correction=options.correction)
 
     def body(state, i):
         state, info, _ = step(problem, state, params, jax.random.fold_in(key, i), noise_std, options,

@@ -1,5 +1,11 @@
 """Receding-horizon control around `jilqr.solve`: see `jilqr._mpc` for the design."""
 
+from ._correction import CorrectionState as CorrectionState
+from ._correction import CorrectionStatus as CorrectionStatus
+from ._correction import DisturbanceEstimator as DisturbanceEstimator
+from ._correction import ParameterEstimator as ParameterEstimator
+from ._correction import estimate as estimate
+from ._correction import estimated_params as estimated_params
 from ._mpc import MPCLog as MPCLog
 from ._mpc import MPCOptions as MPCOptions
 from ._mpc import MPCResult as MPCResult
