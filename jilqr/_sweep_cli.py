@@ -162,11 +162,11 @@ def describe_options(options) -> dict:
 
 def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds, inits, horizon,
                  options, batch: int, devices=None, progress: bool = True, after_batch=None, bounds=None,
-                 m: int = 1):
+                 m: int = 1, plant=None, plant_params=None):
     """Run (or resume) a sweep into `out`: `args` (plain JSON values) go into the manifest
     beside the plan; finished batches are loaded, the others computed and saved one by
-    one. `after_batch(b)` is called after each saved batch. `inits`, `m`: as `jilqr.sweep`.
-    Returns the `SweepResult`."""
+    one. `after_batch(b)` is called after each saved batch. `inits`, `m`, `plant`,
+    `plant_params`: as `jilqr.sweep`. Returns the `SweepResult`."""
     import jax
 
     from ._progress import ProgressBar
@@ -235,7 +235,7 @@ def sweep_to_dir(out: str, args: dict, problem, x0, params, *, seeds, noise_stds
     try:
         result = sweep(problem, x0, params, seeds=plan.seeds, noise_stds=plan.noise_stds, inits=inits,
                        horizon=horizon, m=m, options=options, batch=plan.batch, devices=devices,
-                       load_batch=load, on_batch=on_batch, bounds=bounds)
+                       load_batch=load, on_batch=on_batch, bounds=bounds, plant=plant, plant_params=plant_params)
     finally:
         bar.close()
     return result
@@ -334,6 +334,49 @@ def write_seed_figures(out, problem, x0, params, *, seed, noise_std, init, horiz
             "reached": bool(noisy.reached), "noiseless_steps": int(clean.steps)}
 
 
+def write_model_error_report(out: str, results: dict, cells: list, args: dict) -> str:
+    """model_error.md, model_error.json, model_error_success.png, model_error_steps.png: success
+    and steps to the goal against the plant perturbation, one series per (correction, noise
+    std, initial guess)."""
+    from . import plot
+
+    rows = []
+    for name, scale, corr in cells:
+        for row in results[name].summary():
+            rows.append({"cell": name, "plant_scale": scale, "perturbation": scale_label(scale),
+                         "correction": corr, **row})
+    _write_json(os.path.join(out, "model_error.json"), {"args": _normalize(args), "rows": rows})
+    lines = ["# Model-error sweep", "",
+             "| plant perturbation | correction | noise std | init | seeds | reached | success rate [95 % Wilson CI] "
+             "| steps to goal: median (min–max) | final error (median) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        steps = (f"{r['steps_median']:.0f} ({r['steps_min']}–{r['steps_max']})"
+                 if r["steps_median"] is not None else "–")
+        lines.append(f"| {r['perturbation']} | {r['correction']} | {r['noise_std']:g} | {r['init']} | {r['seeds']} "
+                     f"| {r['reached']} | {r['success_rate']:.3f} [{r['ci95_low']:.3f}, {r['ci95_high']:.3f}] "
+                     f"| {steps} | {_fmt(r['final_error_median'], '.4f')} |")
+    md = "\n".join(lines) + "\n"
+    _atomic_write(os.path.join(out, "model_error.md"), lambda f: f.write(md.encode()))
+    perturbations = list(dict.fromkeys(r["perturbation"] for r in rows))
+    several_inits = len({r["init"] for r in rows}) > 1
+    series = {}
+    for r in rows:
+        key = f"{r['correction']}, std {r['noise_std']:g}" + (f", {r['init']}" if several_inits else "")
+        series.setdefault(key, {})[r["perturbation"]] = r
+    pick = lambda f: {k: [v[p][f] if p in v and v[p][f] is not None else float("nan") for p in perturbations]  # noqa: E731
+                      for k, v in series.items()}
+    _save_figures(out, {
+        "model_error_success.png": plot.against_perturbation(
+            perturbations, pick("success_rate"), low=pick("ci95_low"), high=pick("ci95_high"),
+            ylabel="success rate", title="Success within the step budget against plant perturbation"),
+        "model_error_steps.png": plot.against_perturbation(
+            perturbations, pick("steps_median"), ylabel="MPC steps to goal (median over successes)",
+            title="Steps to the goal against plant perturbation"),
+    })
+    return md
+
+
 # ----------------------------------------------------------------------------- command
 
 
@@ -384,22 +427,49 @@ def _resolve(args) -> dict:
     dtype = jnp.float32 if args.float32 else jnp.float64
     params = s.default_params(dtype)
     labels, inits = _initial_guesses(s, args.init, horizon, params, dtype)
+    scales = [{} if t.strip() == "nominal" else cli.parse_plant_scale(s, t) for t in (args.plant_scale or [])]
+    corrections = [v.strip() for v in args.correction.split(",") if v.strip()]
+    if not corrections or len(set(corrections)) != len(corrections):
+        raise cli.CLIError(f"--correction: expected distinct values from {','.join(cli.CORRECTIONS)}, "
+                           f"got {args.correction!r}")
+    for c in corrections:
+        cli.get_correction(s, c)  # checks the name and that the system has parameters to estimate
+    cli.get_plant(s, args.plant_integrator)
     return dict(system=s, cost=cost, problem=problem, horizon=horizon, dtype=dtype, params=params,
                 labels=labels, inits=inits, max_steps=cli.get_max_steps(s, args.max_steps, horizon),
-                bounds=cli.get_bounds(args.u_max))
+                bounds=cli.get_bounds(args.u_max), scales=scales, corrections=corrections)
 
 
 def _result_args(args, resolved: dict | None = None) -> dict:
     """The arguments that define the results (and so go into the manifest), with the
     system's defaults filled in."""
     r = _resolve(args) if resolved is None else resolved
-    return {
+    out = {
         "system": r["system"].name, "seeds": args.seeds, "seed_start": args.seed_start,
         "noise_std": _floats(args.noise_std), "init": list(r["labels"]), "batch": args.batch,
         "horizon": r["horizon"], "max_steps": args.max_steps, "float32": args.float32,
         "warm_start": args.warm_start, "feedback_gains": args.feedback_gains,
         "line_search": args.line_search, "cost": r["cost"], "u_max": args.u_max,
     }
+    # model-error keys only when given, so that sweeps from before them still resume
+    if r["scales"]:
+        out["plant_scale"] = r["scales"]
+    if args.plant_integrator is not None:
+        out["plant_integrator"] = args.plant_integrator
+    if r["corrections"] != ["none"]:
+        out["correction"] = r["corrections"]
+    return out
+
+
+def scale_label(scale: dict) -> str:
+    """``{"m2": 1.1}`` -> ``"m2x1.1"``; ``{}`` -> ``"nominal"``."""
+    return "_".join(f"{k}x{v:g}" for k, v in scale.items()) or "nominal"
+
+
+def model_error_cells(r) -> list:
+    """(directory name, plant scale, correction name) of every cell of the model-error grid."""
+    scales = r["scales"] or [{}]
+    return [(f"{scale_label(sc)}-{c}", sc, c) for sc in scales for c in r["corrections"]]
 
 
 def _cmd_sweep(args):
@@ -424,6 +494,8 @@ def _cmd_sweep(args):
     result_args = _result_args(args, r)
     options = cli.mpc_options(s, warm_start=args.warm_start, max_steps=max_steps,
                               feedback_gains=args.feedback_gains, line_search=args.line_search)
+    cells = model_error_cells(r)
+    plant = cli.get_plant(s, args.plant_integrator)
     seeds = list(range(args.seed_start, args.seed_start + args.seeds))
     noise_stds = result_args["noise_std"]
     n_dev = len(jax.devices())
@@ -447,10 +519,20 @@ def _cmd_sweep(args):
 
     previous = signal.signal(signal.SIGINT, on_sigint)
     t = time.perf_counter()
+    grid = len(cells) > 1
     try:
-        result = sweep_to_dir(args.out, result_args, problem, x0, params, seeds=seeds, noise_stds=noise_stds,
-                              inits=inits, horizon=horizon, options=options, batch=args.batch,
-                              progress=not args.quiet, after_batch=after_batch, bounds=bounds, m=s.m)
+        results = {}
+        for name, scale, corr in cells:
+            # a grid: one resumable sub-sweep per (perturbation, correction) in out/NAME/
+            cell_out = os.path.join(args.out, name) if grid else args.out
+            cell_args = dict(result_args, cell={"plant_scale": scale, "correction": corr}) if grid else result_args
+            if grid and not args.quiet:
+                print(f"jilqr sweep: cell {name}", file=sys.stderr)
+            results[name] = sweep_to_dir(
+                cell_out, cell_args, problem, x0, params, seeds=seeds, noise_stds=noise_stds, inits=inits,
+                horizon=horizon, options=options.replace(correction=cli.get_correction(s, corr)),
+                batch=args.batch, progress=not args.quiet, after_batch=after_batch, bounds=bounds, m=s.m,
+                plant=plant, plant_params=cli.plant_params(params, scale) if scale else None)
     except SweepDirError as e:
         print(f"jilqr sweep: error: {e}", file=sys.stderr)
         return 2
@@ -463,6 +545,14 @@ def _cmd_sweep(args):
     wall = time.perf_counter() - t
     if jax.process_index() != 0:
         return 0
+    if grid:
+        md = write_model_error_report(args.out, results, cells, result_args)
+        print(md)
+        computed = sum(len(res.computed) for res in results.values())
+        print(f"computed {computed} batches in {wall:.1f} s; the model-error summary and plots in {args.out}/, "
+              f"each cell in {args.out}/CELL/")
+        return 0
+    result = results[cells[0][0]]
     extra = {"wall_s_this_run": wall, "batches_computed_this_run": len(result.computed),
              "devices": n_dev, "platform": jax.devices()[0].platform}
     if not args.no_figures:
@@ -515,6 +605,9 @@ def register(sub):
                     help="noise std of Figures 5 and 6 (default: 0.2 if swept, else the largest)")
     sp.add_argument("--no-figures", action="store_true", help="skip Figures 5 and 6 (two more closed loops)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    from .cli import plant_flags
+
+    plant_flags(sp, sweep=True)
     sp.add_argument("--distributed", action="store_true",
                     help="call jax.distributed.initialize() first (several hosts; see docs/design.md)")
     sp.add_argument("--coordinator", default=None, help="with --distributed: coordinator host:port")

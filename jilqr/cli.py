@@ -112,11 +112,118 @@ def get_bounds(u_max):
     return (-u_max, u_max)
 
 
-def mpc_options(s, *, warm_start, max_steps, feedback_gains=None, line_search=None):
+CORRECTIONS = ("none", "disturbance", "parameters")
+PLANT_INTEGRATORS = ("euler", "rk4")
+
+
+def parse_plant_scale(s, text: str | None) -> dict:
+    """``"m2=1.1,l1=0.9"`` -> ``{"m2": 1.1, "l1": 0.9}``, checked against the fields of the
+    system's ``params.model``."""
+    if text is None or not text.strip():
+        return {}
+    model = s.default_params().model
+    fields = tuple(model._fields) if hasattr(model, "_fields") else tuple(model)
+    scale = {}
+    for item in text.split(","):
+        if not item.strip():
+            continue
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if name.startswith("model."):
+            name = name[len("model."):]
+        try:
+            factor = float(value)
+        except ValueError:
+            factor = None
+        if not sep or factor is None:
+            raise CLIError(f"--plant-scale: expected NAME=FACTOR[,NAME=FACTOR...], got {item.strip()!r}")
+        if name not in fields:
+            raise CLIError(f"--plant-scale {name}: system {s.name!r} has no model parameter {name!r}; it has: "
+                           f"{', '.join(fields)}")
+        if name in scale:
+            raise CLIError(f"--plant-scale: {name} given twice")
+        if not factor > 0:
+            raise CLIError(f"--plant-scale {name}={value}: the factor must be > 0")
+        scale[name] = factor
+    return scale
+
+
+def plant_params(params, scale: dict):
+    """`params` with the model parameters in `scale` multiplied by their factors."""
+    model = params.model
+    if hasattr(model, "_replace"):
+        return params._replace(model=model._replace(**{k: getattr(model, k) * v for k, v in scale.items()}))
+    return params._replace(model={**model, **{k: model[k] * v for k, v in scale.items()}})
+
+
+def get_plant(s, integrator: str | None):
+    """The plant function for ``--plant-integrator``: ``None`` (the model itself) when not
+    given, else the system's continuous dynamics integrated with that method at the model's
+    dt (read from ``params.model.dt``)."""
+    if integrator is None:
+        return None
+    if integrator not in PLANT_INTEGRATORS:
+        raise CLIError(f"--plant-integrator: expected one of {', '.join(PLANT_INTEGRATORS)}, got {integrator!r}")
+    if s.continuous_dynamics is None:
+        raise CLIError(f"--plant-integrator {integrator}: system {s.name!r} is defined in discrete time (it has no "
+                       f"continuous dynamics to integrate differently)")
+    return _plant_function(s.name, integrator)
+
+
+_PLANTS = {}
+
+
+def _plant_function(name: str, integrator: str):
+    # one function per (system, integrator), so repeated runs do not recompile
+    key = (name, integrator)
+    if key not in _PLANTS:
+        import jilqr.integrators
+        import jilqr.systems
+
+        s = jilqr.systems.get(name)
+        _PLANTS[key] = jilqr.integrators.discretize(s.continuous_dynamics, _model_dt, integrator)
+    return _PLANTS[key]
+
+
+def _model_dt(params):
+    return params.model.dt
+
+
+def get_correction(s, name: str | None):
+    """The `MPCOptions.correction` for ``--correction``: ``None``, a `DisturbanceEstimator`
+    (on every state component, over the whole horizon), or a `ParameterEstimator` of the
+    system's default subset (`System.estimation_names`)."""
+    import jilqr
+
+    if name is None or name == "none":
+        return None
+    if name == "disturbance":
+        return jilqr.DisturbanceEstimator()
+    if name == "parameters":
+        names = s.estimation_names()
+        if not names:
+            raise CLIError(f"--correction parameters: system {s.name!r} has no model parameters to estimate "
+                           f"(its params.model holds only dt)")
+        return jilqr.ParameterEstimator(names=names)
+    raise CLIError(f"--correction: expected one of {', '.join(CORRECTIONS)}, got {name!r}")
+
+
+def correction_summary(correction, params, cs) -> dict | None:
+    """The final estimate and the estimator's report, as plain JSON values."""
+    if correction is None:
+        return None
+    import jilqr
+
+    return {"method": correction.method, "estimate": jilqr.mpc.estimate(correction, params, cs),
+            "status": int(cs.status), "status_text": jilqr.mpc.CorrectionStatus.describe(cs.status),
+            "updates": int(cs.updates), "rejected": int(cs.rejected), "active": bool(cs.active)}
+
+
+def mpc_options(s, *, warm_start, max_steps, feedback_gains=None, line_search=None, correction=None):
     import jilqr
 
     options = jilqr.MPCOptions(warm_start=warm_start, goal_error=s.goal_error, goal_tol=s.goal_tol,
-                               max_steps=max_steps)
+                               max_steps=max_steps, correction=correction)
     return options.replace(
         feedback_gains=feedback_gains or options.feedback_gains,
         solver=options.solver.replace(line_search=line_search or options.solver.line_search))
@@ -205,7 +312,11 @@ def _cmd_swingup(args):
     p = s.default_params(dtype)
     init, U0 = initial_inputs(s, args.init, N, p, dtype)
     x0 = s.initial_state(dtype)
-    options = mpc_options(s, warm_start=args.warm_start, max_steps=S)
+    scale = parse_plant_scale(s, args.plant_scale)
+    plant = get_plant(s, args.plant_integrator)
+    pp = plant_params(p, scale) if scale else None
+    correction = get_correction(s, args.correction)
+    options = mpc_options(s, warm_start=args.warm_start, max_steps=S, correction=correction)
     key = jax.random.PRNGKey(args.seed)
     noise = jnp.asarray(args.noise_std, dtype)
 
@@ -222,7 +333,7 @@ def _cmd_swingup(args):
 
     result = jilqr.mpc.run_chunked(
         problem, x0, U0, p, key=key, noise_std=noise, options=options, chunk=args.chunk,
-        callback=progress, bounds=bounds,
+        callback=progress, bounds=bounds, plant=plant, plant_params=pp,
     )
     result.steps.block_until_ready()
     compile_s = started[0] - t
@@ -242,6 +353,8 @@ def _cmd_swingup(args):
             "max_steps": S,
         },
         "u_max": args.u_max,
+        "plant": {"scale": scale, "integrator": args.plant_integrator or s.integrator},
+        "correction": correction_summary(correction, p, result.state.correction) or {"method": "none"},
         "first_iterations": int(result.first_iterations),
         "mpc_steps": steps,
         "reached": bool(result.reached),
@@ -267,6 +380,14 @@ def _cmd_swingup(args):
         print(f"  warm iterations/step    mean {summary['mean_warm_iterations']:.2f}, "
               f"max {int(iters[1:].max())} ({hist})")
     print(f"  final error             {summary['final_error']:.4f} (goal < {options.goal_tol:g})")
+    if scale or args.plant_integrator:
+        scaled = ", ".join(f"{k} x{v:g}" for k, v in scale.items()) or "model parameters"
+        print(f"  plant                   {scaled}, {summary['plant']['integrator']}")
+    if correction is not None:
+        c = summary["correction"]
+        est = ", ".join(f"{k.split('.')[-1]} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                        for k, v in c["estimate"].items())
+        print(f"  correction              {c['method']}: {est} ({c['status_text']})")
     if steps:
         print(f"  max mu                  {summary['max_mu']:.3g}")
         print(f"  max |u|                 {summary['max_abs_u']:.3f}")
@@ -317,6 +438,25 @@ def _common(sp):
                     help="input limit: optimize under |u_i| <= U_MAX for every input (default: unlimited)")
 
 
+def plant_flags(sp, *, sweep: bool):
+    """--plant-scale, --plant-integrator, --correction (swingup: one value each; sweep: a grid)."""
+    if sweep:
+        sp.add_argument("--plant-scale", action="append", default=None, metavar="NAME=FACTOR[,NAME=FACTOR...]",
+                        help="a plant perturbation: scale model parameters of the plant only, e.g. m2=1.1; repeat "
+                             "for a grid of perturbations (add 'nominal' for the exact plant); default: the model")
+        sp.add_argument("--correction", default="none",
+                        help=f"comma-separated online model corrections from {','.join(CORRECTIONS)} (default none)")
+    else:
+        sp.add_argument("--plant-scale", default=None, metavar="NAME=FACTOR[,NAME=FACTOR...]",
+                        help="scale model parameters of the plant only, e.g. m2=1.1,l1=0.9 (default: plant = model)")
+        sp.add_argument("--correction", choices=CORRECTIONS, default="none",
+                        help="online model correction: none (default), disturbance (offset-free MPC) or parameters "
+                             "(online estimation of the system's default subset; docs/robustness.md)")
+    sp.add_argument("--plant-integrator", choices=PLANT_INTEGRATORS, default=None,
+                    help="integrate the plant with this method at the model's dt (default: the model's own "
+                         "discrete dynamics)")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="jilqr",
@@ -337,6 +477,7 @@ def main(argv=None) -> int:
                     help="cap on MPC steps (default: horizon + the system's budget past its MPC horizon; "
                          "paper: horizon + 500)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    plant_flags(sp, sweep=False)
     sp.set_defaults(func=_cmd_swingup)
 
     sp = sub.add_parser("solve", help="one cold iLQR solve of a system's problem")

@@ -300,3 +300,31 @@ def steps_histogram(steps, title="MPC steps to goal", bins=30):
         ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def against_perturbation(labels, series: dict, *, low: dict | None = None, high: dict | None = None,
+                         ylabel: str = "success rate", title: str = "Against plant perturbation"):
+    """One line per series (e.g. correction and noise std) over categorical plant
+    perturbations `labels`; `series`, `low`, `high`: name -> values, one per label (NaN for
+    none). With `low` and `high`, error bars (e.g. Wilson intervals)."""
+    plt = _plt()
+    x = np.arange(len(labels))
+    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(labels) + 2), 4))
+    for j, (name, values) in enumerate(series.items()):
+        v = np.asarray(values, float)
+        offset = (j - (len(series) - 1) / 2) * 0.08
+        if low is not None and high is not None:
+            lo, hi = np.asarray(low[name], float), np.asarray(high[name], float)
+            ax.errorbar(x + offset, v, yerr=np.maximum(0, [v - lo, hi - v]), marker="o", capsize=3, lw=1,
+                        label=name)
+        else:
+            ax.plot(x + offset, v, marker="o", lw=1, label=name)
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, rotation=60, ha="right", fontsize=8)
+    ax.set(ylabel=ylabel, title=title)
+    if ylabel == "success rate":
+        ax.set_ylim(-0.03, 1.03)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

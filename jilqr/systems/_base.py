@@ -66,6 +66,10 @@ class System:
       ``"exact"`` for the zero-order-hold discretization of a linear system).
     - `sources`: where the numbers come from (one line; the module docstring has more).
     - `mpc`: an `MPCSetup`, or ``None`` where no closed-loop task is recommended.
+    - `estimated_params`: the default subset of params that online parameter estimation
+      (``jilqr.ParameterEstimator``, ``--correction parameters``) estimates, as paths like
+      ``"model.m2"``; ``()`` (default): every float field of ``params.model`` but ``dt``
+      (see `estimation_names`).
     """
 
     name: str
@@ -87,9 +91,11 @@ class System:
     integrator: str
     sources: str
     mpc: MPCSetup | None = None
+    estimated_params: tuple = ()
 
     def __post_init__(self):
-        for field in ("problems", "x0", "x_goal", "state_labels", "input_labels", "angle_indices"):
+        for field in ("problems", "x0", "x_goal", "state_labels", "input_labels", "angle_indices",
+                      "estimated_params"):
             object.__setattr__(self, field, tuple(getattr(self, field)))
         object.__setattr__(self, "problems", tuple((str(k), p) for k, p in self.problems))
         object.__setattr__(self, "x0", tuple(float(v) for v in self.x0))
@@ -142,6 +148,17 @@ class System:
     def dynamics(self):
         """Discrete dynamics ``(x, u, params) -> x_next`` of the default problem."""
         return self.problem().dynamics
+
+    def estimation_names(self) -> tuple:
+        """The paths that ``--correction parameters`` estimates: `estimated_params`, or every
+        float field of ``default_params().model`` except ``dt`` and ``g``."""
+        if self.estimated_params:
+            return tuple(self.estimated_params)
+        model = self.default_params().model
+        fields = model._fields if hasattr(model, "_fields") else tuple(model)
+        return tuple(f"model.{k}" for k in fields if k not in ("dt", "g")
+                     and jnp.issubdtype(jnp.asarray(getattr(model, k) if hasattr(model, "_fields")
+                                                    else model[k]).dtype, jnp.floating))
 
     def initial_state(self, dtype=None) -> jax.Array:
         """`x0` as an (n,) array."""

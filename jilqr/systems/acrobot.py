@@ -239,6 +239,15 @@ def _continuous_dynamics(x, u, params: Params) -> jax.Array:
     return continuous_dynamics(x, u, params.model)
 
 
+# The default subset of online parameter estimation (docs/robustness.md). The dynamics
+# depend on the eight physical parameters only through the five base parameters a1..a5 of
+# `_coefficients` (g fixed), so at most five are identifiable. I1, I2, m1, m2 and l1 span
+# all five (I1: a1; I2: a1, a3; m1: a1, a4; m2 and l1: a2 and a5 in two independent
+# ratios), so an error in any single physical parameter, or several, is representable. m2
+# and lc2 would not do: both move a2 and a5 in the same ratio l1 / g.
+ESTIMATED_PARAMS = ("model.I1", "model.I2", "model.m1", "model.m2", "model.l1")
+
+
 def _system() -> System:
     return System(
         name="acrobot",
@@ -260,6 +269,7 @@ def _system() -> System:
         integrator="euler",
         sources="the paper's Table 1 (I1 0.7, I2 0.3, m1 1, m2 0.5, l1 1, l2 0.5, lc1 0.4, lc2 0.5), g 9.81, dt 0.005",
         mpc=MPCSetup(horizon=HORIZON, max_steps=HORIZON + 500, noise_std=0.0),
+        estimated_params=ESTIMATED_PARAMS,
     )
 
 

@@ -1,0 +1,147 @@
+"""The acrobot swing-up with a wrong model (docs/robustness.md): plant perturbations of each
+mass, length and inertia, and an RK4 plant, with and without online model correction.
+
+Every cell (plant, correction, noise std) is one jitted, vmapped call over its seeds and,
+at noise std 0, over all its perturbations at once (seeds are identical without noise).
+Each finished call is appended to a JSON-lines file, so an interrupted study resumes where
+it stopped: rerun the same command.
+
+    taskset -c 1 env XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1" \
+        PYTHONPATH=$PWD python benchmarks/robustness_study.py --out docs/robustness/study.jsonl
+
+Public API only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import jilqr  # noqa: E402
+import jilqr.integrators  # noqa: E402
+import jilqr.systems  # noqa: E402
+
+SYSTEM = jilqr.systems.get("acrobot")
+PHYSICAL = ("I1", "I2", "m1", "m2", "l1", "l2", "lc1", "lc2")
+
+
+def corrections():
+    return {
+        "none": None,
+        "parameters": jilqr.ParameterEstimator(names=SYSTEM.estimated_params),
+        "disturbance": jilqr.DisturbanceEstimator(components=(2, 3)),
+        "disturbance-h50": jilqr.DisturbanceEstimator(components=(2, 3), horizon=50),
+    }
+
+
+def scaled(params, scale: dict):
+    return params._replace(model=params.model._replace(
+        **{k: getattr(params.model, k) * v for k, v in scale.items()}))
+
+
+_CACHE = {}
+
+
+def batch_fn(correction: str, plant: str):
+    key = (correction, plant)
+    if key in _CACHE:
+        return _CACHE[key]
+    N = SYSTEM.mpc.horizon
+    options = jilqr.MPCOptions(goal_error=SYSTEM.goal_error, goal_tol=SYSTEM.goal_tol, max_steps=N + 500,
+                               correction=corrections()[correction])
+    plant_fn = None if plant == "euler" else jilqr.integrators.rk4(SYSTEM.continuous_dynamics,
+                                                                   lambda p: p.model.dt)
+    problem = SYSTEM.problem()
+    x0 = SYSTEM.initial_state()
+    params = SYSTEM.default_params()
+    U0 = SYSTEM.initial_inputs(N, params)
+
+    def one(seed, noise_std, plant_params):
+        r = jilqr.mpc.run(problem, x0, U0, params, key=jax.random.PRNGKey(seed), noise_std=noise_std,
+                          options=options, plant=plant_fn, plant_params=plant_params)
+        out = {"steps": r.steps, "reached": r.reached, "final_error": r.final_error}
+        cs = r.state.correction
+        if cs is not None:
+            est = jilqr.mpc.estimated_params(options.correction, params, cs) if cs.delta.shape[0] else None
+            out.update(status=cs.status, rejected=cs.rejected, active=cs.active)
+            if est is not None:
+                out["estimate"] = jnp.stack([getattr(est.model, k) for k in PHYSICAL])
+        return out
+
+    f = jax.jit(jax.vmap(one))
+    _CACHE[key] = f
+    return f
+
+
+def jobs():
+    """(name, correction, plant, noise_std, [(label, scale)], seeds), in priority order."""
+    nominal = [("nominal", {})]
+    fine = [(f"{k}x{f:g}", {k: f}) for k in PHYSICAL for f in (0.8, 0.9, 0.95, 1.05, 1.1, 1.2)]
+    big = [(f"{k}x{f:g}", {k: f}) for k in PHYSICAL for f in (0.8, 1.2)]
+    mid = [(f"{k}x{f:g}", {k: f}) for k in PHYSICAL for f in (0.9, 1.1)]
+    seeds20 = list(range(20))
+    out = []
+    for corr in ("none", "parameters"):
+        out.append((f"n0-euler-{corr}", corr, "euler", 0.0, nominal + fine, [0]))
+        out.append((f"n0-rk4-{corr}", corr, "rk4", 0.0, nominal, [0]))
+    first = [c for c in big if c[0] in ("m2x0.8", "m2x1.2")]
+    big = first + [c for c in big if c not in first]
+    for corr in ("parameters", "none"):
+        out.append((f"n01-rk4-{corr}", corr, "rk4", 0.1, nominal, seeds20))
+        for label, scale in nominal + big:
+            out.append((f"n01-euler-{corr}-{label}", corr, "euler", 0.1, [(label, scale)], seeds20))
+    for corr in ("disturbance", "disturbance-h50"):
+        out.append((f"n0-euler-{corr}", corr, "euler", 0.0, nominal + fine, [0]))
+        out.append((f"n0-rk4-{corr}", corr, "rk4", 0.0, nominal, [0]))
+    for corr in ("parameters", "none"):
+        for label, scale in mid:
+            out.append((f"n01-euler-{corr}-{label}", corr, "euler", 0.1, [(label, scale)], seeds20))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="docs/robustness/study.jsonl")
+    ap.add_argument("--only", default=None, help="comma-separated job-name prefixes")
+    args = ap.parse_args(argv)
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    done = set()
+    if os.path.exists(args.out):
+        with open(args.out) as f:
+            done = {json.loads(line)["job"] for line in f if line.strip()}
+    params = SYSTEM.default_params()
+    for name, corr, plant, noise, perturbations, seeds in jobs():
+        if name in done or (args.only and not any(name.startswith(p) for p in args.only.split(","))):
+            continue
+        lanes = [(label, scale, seed) for label, scale in perturbations for seed in seeds]
+        pp = jax.tree.map(lambda *a: jnp.stack(a), *[scaled(params, scale) for _, scale, _ in lanes])
+        seed_arr = jnp.asarray([s for _, _, s in lanes])
+        noise_arr = jnp.full((len(lanes),), noise)
+        t = time.perf_counter()
+        out = jax.tree.map(np.asarray, batch_fn(corr, plant)(seed_arr, noise_arr, pp))
+        wall = time.perf_counter() - t
+        rows = []
+        for j, (label, scale, seed) in enumerate(lanes):
+            row = {"perturbation": label, "scale": scale, "seed": seed}
+            for k, v in out.items():
+                row[k] = v[j].tolist()
+            rows.append(row)
+        record = {"job": name, "correction": corr, "plant": plant, "noise_std": noise, "wall_s": wall,
+                  "lanes": len(lanes), "rows": rows}
+        with open(args.out, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        reached = sum(r["reached"] for r in rows)
+        print(f"{name}: {reached}/{len(rows)} reached, median steps "
+              f"{np.median([r['steps'] for r in rows]):.0f}, {wall:.1f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
