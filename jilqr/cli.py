@@ -353,8 +353,6 @@ def _cmd_swingup(args):
             "max_steps": S,
         },
         "u_max": args.u_max,
-        "plant": {"scale": scale, "integrator": args.plant_integrator or s.integrator},
-        "correction": correction_summary(correction, p, result.state.correction) or {"method": "none"},
         "first_iterations": int(result.first_iterations),
         "mpc_steps": steps,
         "reached": bool(result.reached),
@@ -369,6 +367,9 @@ def _cmd_swingup(args):
         "realtime_factor": steps * dt / wall_s if wall_s > 0 else None,
         "ms_per_mpc_step": 1e3 * wall_s / max(steps, 1),
     }
+    if scale or args.plant_integrator or correction is not None:  # only then: default summaries keep their keys
+        summary["plant"] = {"scale": scale, "integrator": args.plant_integrator or s.integrator}
+        summary["correction"] = correction_summary(correction, p, result.state.correction) or {"method": "none"}
     reached = "reached the goal" if summary["reached"] else "did NOT reach the goal"
     print(f"{s.name} closed loop: {reached} in {steps} MPC steps ({summary['sim_time_s']:.2f} s simulated"
           f"{'; paper: ' + str(PAPER_REFERENCE['mpc_steps']) if s.name == DEFAULT_SYSTEM else ''})")
