@@ -1,8 +1,9 @@
 """The acrobot swing-up with a wrong model (docs/robustness.md): plant perturbations of each
 mass, length and inertia, and an RK4 plant, with and without online model correction.
 
-Every cell (plant, correction, noise std) is one jitted, vmapped call over its seeds and,
-at noise std 0, over all its perturbations at once (seeds are identical without noise).
+Every cell (plant, correction, noise std) is one job over its seeds and, at noise std 0,
+over all its perturbations at once (seeds are identical without noise): one jitted run per
+seed (`SEQUENTIAL`, faster on one core) or one vmapped call.
 Each finished call is appended to a JSON-lines file, so an interrupted study resumes where
 it stopped: rerun the same command.
 
@@ -76,15 +77,22 @@ def batch_fn(correction: str, plant: str):
                 out["estimate"] = jnp.stack([getattr(est.model, k) for k in PHYSICAL])
         return out
 
-    f = jax.jit(jax.vmap(one))
+    f = jax.jit(one) if SEQUENTIAL else jax.jit(jax.vmap(one))
     _CACHE[key] = f
     return f
+
+
+# One jitted run per lane (compiled once per correction and plant: seeds, noise and plant
+# params are traced). On one CPU core this was faster than the vmapped batch: a vmapped
+# while loop runs every lane until the slowest lane's end, both across MPC steps and
+# across the iLQR iterations within each step (docs/robustness.md, "Cost of the study").
+SEQUENTIAL = True
 
 
 def jobs():
     """(name, correction, plant, noise_std, [(label, scale)], seeds), in priority order."""
     nominal = [("nominal", {})]
-    fine = [(f"{k}x{f:g}", {k: f}) for k in PHYSICAL for f in (0.8, 0.9, 0.95, 1.05, 1.1, 1.2)]
+    fine = [(f"{k}x{f:g}", {k: f}) for k in PHYSICAL for f in (0.8, 0.9, 1.1, 1.2)]
     big = [(f"{k}x{f:g}", {k: f}) for k in PHYSICAL for f in (0.8, 1.2)]
     mid = [(f"{k}x{f:g}", {k: f}) for k in PHYSICAL for f in (0.9, 1.1)]
     seeds20 = list(range(20))
@@ -126,7 +134,13 @@ def main(argv=None):
         seed_arr = jnp.asarray([s for _, _, s in lanes])
         noise_arr = jnp.full((len(lanes),), noise)
         t = time.perf_counter()
-        out = jax.tree.map(np.asarray, batch_fn(corr, plant)(seed_arr, noise_arr, pp))
+        f = batch_fn(corr, plant)
+        if SEQUENTIAL:
+            outs = [jax.tree.map(np.asarray, f(seed_arr[j], noise_arr[j], jax.tree.map(lambda a: a[j], pp)))
+                    for j in range(len(lanes))]
+            out = jax.tree.map(lambda *a: np.stack(a), *outs)
+        else:
+            out = jax.tree.map(np.asarray, f(seed_arr, noise_arr, pp))
         wall = time.perf_counter() - t
         rows = []
         for j, (label, scale, seed) in enumerate(lanes):
