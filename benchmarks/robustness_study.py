@@ -3,7 +3,7 @@ mass, length and inertia, and an RK4 plant, with and without online model correc
 
 Every cell (plant, correction, noise std) is one job over its seeds and, at noise std 0,
 over all its perturbations at once (seeds are identical without noise): one jitted run per
-seed (`SEQUENTIAL`, faster on one core) or one vmapped call.
+seed (`SEQUENTIAL`, the default) or one vmapped call.
 Each finished call is appended to a JSON-lines file, so an interrupted study resumes where
 it stopped: rerun the same command.
 
@@ -83,9 +83,9 @@ def batch_fn(correction: str, plant: str):
 
 
 # One jitted run per lane (compiled once per correction and plant: seeds, noise and plant
-# params are traced). On one CPU core this was faster than the vmapped batch: a vmapped
-# while loop runs every lane until the slowest lane's end, both across MPC steps and
-# across the iLQR iterations within each step (docs/robustness.md, "Cost of the study").
+# params are traced). A vmapped while loop carries every lane until the slowest one is
+# done, so in a batch where some plants fail at the step cap, the lanes that succeeded
+# early are computed to the cap too (docs/design.md, "Model correction").
 SEQUENTIAL = True
 
 
@@ -103,9 +103,11 @@ def jobs():
     first = [c for c in big if c[0] in ("m2x0.8", "m2x1.2")]
     big = first + [c for c in big if c not in first]
     for corr in ("parameters", "none"):
-        out.append((f"n01-rk4-{corr}", corr, "rk4", 0.1, nominal, seeds20))
-        for label, scale in nominal + big:
-            out.append((f"n01-euler-{corr}-{label}", corr, "euler", 0.1, [(label, scale)], seeds20))
+        cells = [(f"n01-euler-{corr}-{label}", corr, "euler", 0.1, [(label, scale)], seeds20)
+                 for label, scale in big]
+        out += cells[1:2] + [(f"n01-rk4-{corr}", corr, "rk4", 0.1, nominal, seeds20)] + cells[:1] + cells[2:]
+    for corr in ("parameters", "none"):
+        out.append((f"n01-euler-{corr}-nominal", corr, "euler", 0.1, nominal, seeds20))
     for corr in ("disturbance", "disturbance-h50"):
         out.append((f"n0-euler-{corr}", corr, "euler", 0.0, nominal + fine, [0]))
         out.append((f"n0-rk4-{corr}", corr, "rk4", 0.0, nominal, [0]))
