@@ -121,7 +121,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="docs/robustness/study.jsonl")
     ap.add_argument("--only", default=None, help="comma-separated job-name prefixes")
+    ap.add_argument("--report", default=None, metavar="MD",
+                    help="write the tables of the results so far to MD (and the figure beside it); run nothing")
     args = ap.parse_args(argv)
+    if args.report:
+        print(report(args.out, args.report, os.path.splitext(args.report)[0] + ".png"))
+        return
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     done = set()
     if os.path.exists(args.out):
@@ -157,6 +162,113 @@ def main(argv=None):
         reached = sum(r["reached"] for r in rows)
         print(f"{name}: {reached}/{len(rows)} reached, median steps "
               f"{np.median([r['steps'] for r in rows]):.0f}, {wall:.1f} s", flush=True)
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def load(path):
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def _wilson(k, n, z=1.959964):
+    p = k / n
+    d = 1 + z**2 / n
+    c = (p + z**2 / (2 * n)) / d
+    h = z / d * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2))
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def _order(label):
+    if label == "nominal":
+        return (-1, 0.0)
+    name, _, f = label.partition("x")
+    return (PHYSICAL.index(name), float(f))
+
+
+def report(path, out_md, figure):
+    """Markdown tables of the study (steps to goal and success within N + 500 steps) and
+    a figure of success against model error."""
+    records = load(path)
+    cells = {}  # (noise, plant, correction, perturbation) -> rows
+    for rec in records:
+        for row in rec["rows"]:
+            cells.setdefault((rec["noise_std"], rec["plant"], rec["correction"], row["perturbation"]), []).append(row)
+    corrs = [c for c in ("none", "parameters", "disturbance", "disturbance-h50")
+             if any(k[2] == c for k in cells)]
+    lines = []
+
+    def cell_text(rows, noise):
+        if noise == 0:
+            r = rows[0]
+            return (f"{r['steps']}" if r["reached"] else f"over 1,500 ({r['final_error']:.3f} rad)")
+        k = sum(r["reached"] for r in rows)
+        steps = sorted(r["steps"] for r in rows if r["reached"])
+        med = f", median {np.median(steps):.0f} ({steps[0]}–{steps[-1]})" if steps else ""
+        return f"{k}/{len(rows)}{med}"
+
+    for noise in sorted({k[0] for k in cells}):
+        keys = sorted({(k[1], k[3]) for k in cells if k[0] == noise}, key=lambda pk: (pk[0] != "euler", _order(pk[1])))
+        present = [c for c in corrs if any(k[0] == noise and k[2] == c for k in cells)]
+        head = ("steps to the goal (or the final distance after 1,500 steps)" if noise == 0
+                else "seeds that reached the goal within 1,500 steps, steps to the goal")
+        lines += [f"### Noise std {noise:g}: {head}", "",
+                  "| plant | " + " | ".join(present) + " |", "|---|" + "---|" * len(present)]
+        for plant, label in keys:
+            name = (label if plant == "euler" else f"RK4 plant ({label} parameters)")
+            vals = [cell_text(cells[(noise, plant, c, label)], noise) if (noise, plant, c, label) in cells else "–"
+                    for c in present]
+            lines.append(f"| {name} | " + " | ".join(vals) + " |")
+        lines.append("")
+    # estimates at noise 0 (parameters)
+    est_rows = [(k, v[0]) for k, v in cells.items() if k[0] == 0 and k[2] == "parameters" and "estimate" in v[0]]
+    if est_rows:
+        lines += ["### Final estimates of the default subset (noise std 0, parameters)", "",
+                  "| plant | " + " | ".join(PHYSICAL) + " | status |", "|---|" + "---|" * (len(PHYSICAL) + 1)]
+        for k, r in sorted(est_rows, key=lambda kr: (kr[0][1] != "euler", _order(kr[0][3]))):
+            name = k[3] if k[1] == "euler" else f"RK4 plant ({k[3]})"
+            lines.append(f"| {name} | " + " | ".join(f"{v:.4g}" for v in r["estimate"]) + f" | {r['status']} |")
+        lines.append("")
+    md = "\n".join(lines)
+    with open(out_md, "w") as f:
+        f.write(md)
+    # figure: success against model error, per correction, noise 0 and 0.1
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2), sharey=True)
+    for ax, noise in zip(axes, (0.0, 0.1)):
+        keys = sorted({(k[1], k[3]) for k in cells if k[0] == noise}, key=lambda pk: (pk[0] != "euler", _order(pk[1])))
+        labels = [lab if plant == "euler" else f"RK4 ({lab})" for plant, lab in keys]
+        x = np.arange(len(keys))
+        for j, c in enumerate(corrs):
+            ys, lo, hi, xs = [], [], [], []
+            for i, (plant, lab) in enumerate(keys):
+                rows = cells.get((noise, plant, c, lab))
+                if not rows:
+                    continue
+                k, n = sum(r["reached"] for r in rows), len(rows)
+                a, b = _wilson(k, n) if n > 1 else (k / n, k / n)
+                xs.append(i + (j - (len(corrs) - 1) / 2) * 0.12)
+                ys.append(k / n)
+                lo.append(k / n - a)
+                hi.append(b - k / n)
+            if xs:
+                ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", ls="none", capsize=2, label=c)
+        ax.set_xticks(x)
+        ax.set_xticklabels(labels, rotation=70, fontsize=7)
+        seeds = "1 run" if noise == 0 else "20 seeds, 95 % Wilson CI"
+        ax.set(title=f"input noise std {noise:g} ({seeds})", ylim=(-0.05, 1.05))
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("success within N + 500 steps")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Acrobot swing-up with a wrong model: plant parameter scaled (model unchanged)")
+    fig.tight_layout()
+    fig.savefig(figure, dpi=110)
+    return md
 
 
 if __name__ == "__main__":
