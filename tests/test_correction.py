@@ -166,6 +166,7 @@ def test_vmapped_seeds_equal_single_runs():
     assert float(jnp.max(jnp.abs(batched.state.correction.delta - 0.25))) < 0.25 * 0.02
 
 
+@pytest.mark.slow
 def test_correction_helps_the_pendulum_with_a_heavy_plant():
     """The plant is twice as heavy as the model: uncorrected, the swing-up takes longer
     than with the estimate of the mass."""
