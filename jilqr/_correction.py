@@ -403,6 +403,20 @@ def update(est, problem: Problem, params, cs: CorrectionState, x, u, x_next, t) 
                         status=status.astype(jnp.int32), active=cs.active & ~diverged)
 
 
+def _consistent_warm_start(plan_problem, plan_params, state, bounds, t):
+    """The warm start rolled out again under the model that this step plans with, from the
+    measured state, under the plan's feedback law. The estimate changed since the plan was
+    shifted, and a plan that is not a rollout of the planning model has a cost that no real
+    rollout matches: iLQR would reject every step and mu explode (as with the ``"shift"``
+    warm start). Where the model did not change, the rollout reproduces the plan exactly."""
+    from ._linesearch import forward_pass
+
+    X, U, _ = forward_pass(plan_problem, state.X, state.U, state.K, jnp.zeros_like(state.U), 0.0, plan_params,
+                           x_start=state.x, bounds=bounds, t0=t)
+    ok = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(U))
+    return state._replace(X=jnp.where(ok, X, state.X), U=jnp.where(ok, U, state.U))
+
+
 def corrected_step(step_fn, problem: Problem, state, params, key, noise_std, options, plant, plant_params,
                    bounds, t, **kw):
     """`jilqr.mpc.step` with model correction: plan with the corrected model, apply the
@@ -416,6 +430,8 @@ def corrected_step(step_fn, problem: Problem, state, params, key, noise_std, opt
             "state with jilqr.mpc.init_state(problem, x0, U0, params, correction=options.correction)")
     t = jnp.asarray(t, jnp.int32)
     plan_problem, plan_params = planning_model(est, problem, params, cs, t)
+    if options.warm_start == "feedback":
+        state = _consistent_warm_start(plan_problem, plan_params, state, bounds, t)
     true_params = params if plant_params is None else plant_params
     if plant is None:
         def true_plant(x, u, tt, pp):
