@@ -109,7 +109,10 @@ def jobs():
     for corr in ("parameters", "none"):
         out.append((f"n01-euler-{corr}-nominal", corr, "euler", 0.1, nominal, seeds20))
     for corr in ("disturbance", "disturbance-h50"):
-        out.append((f"n0-euler-{corr}", corr, "euler", 0.0, nominal + fine, [0]))
+        # a subset first (the offset-free comparison), then the rest of the grid
+        sub = [c for c in fine if c[0] in ("m2x1.1", "m2x1.2", "I1x0.8", "l1x1.2", "lc2x0.8")]
+        out.append((f"n0sub-euler-{corr}", corr, "euler", 0.0, sub, [0]))
+        out.append((f"n0-euler-{corr}", corr, "euler", 0.0, nominal + [c for c in fine if c not in sub], [0]))
         out.append((f"n0-rk4-{corr}", corr, "rk4", 0.0, nominal, [0]))
     for corr in ("parameters", "none"):
         for label, scale in mid:
@@ -122,7 +125,8 @@ def main(argv=None):
     ap.add_argument("--out", default="docs/robustness/study.jsonl")
     ap.add_argument("--only", default=None, help="comma-separated job-name prefixes")
     ap.add_argument("--report", default=None, metavar="MD",
-                    help="write the tables of the results so far to MD (and the figure beside it); run nothing")
+                    help="write the tables of the results so far to MD (and the figure beside it); run nothing; "
+                         "--out may then name several files, comma-separated")
     args = ap.parse_args(argv)
     if args.report:
         print(report(args.out, args.report, os.path.splitext(args.report)[0] + ".png"))
@@ -167,9 +171,13 @@ def main(argv=None):
 # ----------------------------------------------------------------------------- report
 
 
-def load(path):
-    with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+def load(paths):
+    """The records of one JSON-lines file, or of several (comma-separated)."""
+    records = []
+    for path in paths.split(","):
+        with open(path) as f:
+            records += [json.loads(line) for line in f if line.strip()]
+    return records
 
 
 def _wilson(k, n, z=1.959964):
