@@ -176,7 +176,11 @@ def load(paths):
     records = []
     for path in paths.split(","):
         with open(path) as f:
-            records += [json.loads(line) for line in f if line.strip()]
+            new = [json.loads(line) for line in f if line.strip()]
+        if "stale" in os.path.basename(path):  # results of the version before the warm-start fix
+            for rec in new:
+                rec["correction"] += " (stale warm start)"
+        records += new
     return records
 
 
@@ -203,7 +207,7 @@ def report(path, out_md, figure):
     for rec in records:
         for row in rec["rows"]:
             cells.setdefault((rec["noise_std"], rec["plant"], rec["correction"], row["perturbation"]), []).append(row)
-    corrs = [c for c in ("none", "parameters", "disturbance", "disturbance-h50")
+    corrs = [c for c in ("none", "parameters", "disturbance", "disturbance-h50", "parameters (stale warm start)")
              if any(k[2] == c for k in cells)]
     lines = []
 
@@ -247,8 +251,25 @@ def report(path, out_md, figure):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2), sharey=True)
-    for ax, noise in zip(axes, (0.0, 0.1)):
+    fig, axes = plt.subplots(1, 2, figsize=(14, 4.4))
+    # left: noise 0, steps to the goal (a failure is an x at the cap)
+    ax = axes[0]
+    keys = sorted({(k[1], k[3]) for k in cells if k[0] == 0.0}, key=lambda pk: (pk[0] != "euler", _order(pk[1])))
+    for j, c in enumerate(corrs):
+        off = (j - (len(corrs) - 1) / 2) * 0.12
+        ok = [(i + off, cells[(0.0, p_, c, lab)][0]["steps"]) for i, (p_, lab) in enumerate(keys)
+              if (0.0, p_, c, lab) in cells and cells[(0.0, p_, c, lab)][0]["reached"]]
+        bad = [i + off for i, (p_, lab) in enumerate(keys)
+               if (0.0, p_, c, lab) in cells and not cells[(0.0, p_, c, lab)][0]["reached"]]
+        line = ax.plot([a for a, _ in ok], [b for _, b in ok], "o", ms=4, label=c, color=f"C{j}")[0]
+        ax.plot(bad, [1540] * len(bad), "x", color=line.get_color(), ms=6)
+    ax.axhline(1500, color="k", lw=0.8, ls="--")
+    ax.set_xticks(np.arange(len(keys)))
+    ax.set_xticklabels([lab if p_ == "euler" else f"RK4 ({lab})" for p_, lab in keys], rotation=70, fontsize=7)
+    ax.set(title="input noise std 0: MPC steps to the goal (x: not within 1,500)", ylabel="MPC steps")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    for ax, noise in zip(axes[1:], (0.1,)):
         keys = sorted({(k[1], k[3]) for k in cells if k[0] == noise}, key=lambda pk: (pk[0] != "euler", _order(pk[1])))
         labels = [lab if plant == "euler" else f"RK4 ({lab})" for plant, lab in keys]
         x = np.arange(len(keys))
@@ -265,14 +286,14 @@ def report(path, out_md, figure):
                 lo.append(k / n - a)
                 hi.append(b - k / n)
             if xs:
-                ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", ls="none", capsize=2, label=c)
+                ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", ls="none", capsize=2, label=c, color=f"C{j}")
         ax.set_xticks(x)
         ax.set_xticklabels(labels, rotation=70, fontsize=7)
         seeds = "1 run" if noise == 0 else "20 seeds, 95 % Wilson CI"
         ax.set(title=f"input noise std {noise:g} ({seeds})", ylim=(-0.05, 1.05))
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("success within N + 500 steps")
-    axes[0].legend(fontsize=8)
+    axes[1].set_ylabel("success within N + 500 steps")
+    axes[1].legend(fontsize=7)
     fig.suptitle("Acrobot swing-up with a wrong model: plant parameter scaled (model unchanged)")
     fig.tight_layout()
     fig.savefig(figure, dpi=110)
