@@ -268,9 +268,9 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
     - `params`: any pytree passed to the problem's functions, or ``None``.
     - `options`: a `jilqr.Options`. The default `Options()` is the plain algorithm of
       Tassa et al.: strict acceptance (no relaxed ``accept_tol``, which can accept small cost
-      increases) and ``line_search="auto"`` (the staged search: measured the faster both
-      unbatched and under `jax.vmap`, where `Options.batch_decisions` runs its fallback only
-      for the members that need it). `jilqr.MPCOptions` defaults instead to
+      increases) and the parallel line search (``line_search="staged"`` is the faster one,
+      unbatched and under `jax.vmap`, but changes float32 results; see `Options`).
+      `jilqr.MPCOptions` defaults instead to
       ``Options.paper(line_search="staged")``: the paper's settings, with the line search
       that suits warm-started MPC steps (they accept alpha = 1 almost always). Use
       `Options.paper()` to reproduce the paper's solves.

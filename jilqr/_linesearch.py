@@ -83,7 +83,7 @@ def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, option
     `lax.cond`, for reverse-mode autodiff)."""
     dtype = X.dtype
     alphas = jnp.asarray(options.alphas, dtype)
-    if options.line_search_method == "parallel" or len(options.alphas) == 1:
+    if options.line_search == "parallel" or len(options.alphas) == 1:
         return _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds, t0)
 
     # staged: the full step alone first; the parallel search over the rest only if it fails

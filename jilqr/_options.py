@@ -32,12 +32,13 @@ class Options:
     - `line_search`: ``"parallel"`` evaluates every alpha at once with `vmap`;
       ``"staged"`` tries alpha = 1 first and runs the parallel search over the remaining
       alphas only when the full step is rejected. Both accept the same alpha (and gave
-      bit-identical solves). ``"auto"`` (default) picks by measurement
-      (benchmarks/bench_batching.py, `line_search` table): ``"staged"`` with
-      `batch_decisions` (then, under `vmap`, the fallback runs only for the members that
-      need it; staged was the faster both unbatched and at batch 64 of cold acrobot solves),
-      ``"parallel"`` without (plain `vmap` runs the fallback for every member at every
-      iteration, so the parallel search costs no more and was the faster under `vmap`).
+      bit-identical solves in float64; in float32 the acrobot's cold solve took 55
+      iterations with the parallel search and 56 with the staged one). Under `vmap`, with
+      `batch_decisions`, the staged search is the faster (its fallback runs only for the
+      members that need it: 336 against 249 member-iterations/s on 64 cold acrobot solves,
+      and 3.67 against 4.64 ms per iteration unbatched; benchmarks/RESULTS.md). The default
+      stays ``"parallel"`` so that single solves keep their results; `jilqr.MPCOptions` and
+      `jilqr.sweep` use the staged search.
     - `hessian`: ``"gauss-newton"`` (default: second derivatives of the dynamics dropped,
       as in the paper, trajax and Crocoddyl) or ``"exact"`` (DDP: adds V'_x . f_zz to Q_xx,
       Q_uu and Q_ux, computed as the Hessian in z of the scalar V'_x^T f(x, u)).
@@ -69,7 +70,7 @@ class Options:
     alphas: tuple = _TASSA_ALPHAS
     z_min: float = 0.0
     accept_tol: float | None = None
-    line_search: str = "auto"
+    line_search: str = "parallel"
     hessian: str = "gauss-newton"
     qp: BoxQPOptions = BoxQPOptions()
     backward_pass: str = "sequential"
@@ -84,8 +85,8 @@ class Options:
             raise ValueError(f"alphas must be a non-empty set of positive numbers, got {self.alphas}")
         if list(self.alphas) != sorted(self.alphas, reverse=True):
             raise ValueError("alphas must be sorted from largest to smallest")
-        if self.line_search not in ("auto", "parallel", "staged"):
-            raise ValueError(f"line_search must be 'auto', 'parallel' or 'staged', got {self.line_search!r}")
+        if self.line_search not in ("parallel", "staged"):
+            raise ValueError(f"line_search must be 'parallel' or 'staged', got {self.line_search!r}")
         if self.hessian not in ("gauss-newton", "exact"):
             raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
         if self.backward_pass not in ("sequential", "parallel"):
@@ -99,13 +100,6 @@ class Options:
             raise TypeError(f"constraints must be a jilqr.ALOptions, got {type(self.constraints).__name__}")
         if self.delta_0 <= 1:
             raise ValueError(f"delta_0 must be > 1, got {self.delta_0}")
-
-    @property
-    def line_search_method(self) -> str:
-        """The line search that runs: `line_search`, with ``"auto"`` resolved."""
-        if self.line_search == "auto":
-            return "staged" if self.batch_decisions else "parallel"
-        return self.line_search
 
     def replace(self, **changes) -> "Options":
         return dataclasses.replace(self, **changes)

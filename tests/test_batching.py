@@ -104,15 +104,6 @@ def test_vmapped_solves_equal_single(pendulum_solves):
     assert len(iters) > 1  # the members finish at different iterations: the loop's mask matters
 
 
-def test_line_search_auto_and_options():
-    assert jilqr.Options().line_search == "auto"
-    assert jilqr.Options().line_search_method == "staged"
-    assert jilqr.Options(batch_decisions=False).line_search_method == "parallel"
-    assert jilqr.Options(line_search="parallel").line_search_method == "parallel"
-    with pytest.raises(ValueError, match="line_search"):
-        jilqr.Options(line_search="fast")
-
-
 def test_plain_select_semantics_give_the_same_batch(pendulum_solves):
     """`batch_decisions=False` (plain vmap: every branch for every member) and the default
     agree member by member, bit for bit."""
