@@ -106,6 +106,7 @@ def test_nan_in_x0_gives_nonfinite_status_and_finite_outputs():
     assert sol.message.startswith("nonfinite")
 
 
+@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_nan_in_a_vmapped_batch_spoils_only_its_member():
     p = pendulum_params()
     x0s = jnp.array([[0.0, 0.0], [jnp.nan, 0.0], [0.2, 0.0]])
@@ -304,6 +305,7 @@ def test_parts_are_the_solver_pieces():
     assert bool(ls.found) and float(ls.cost) < float(cost) and float(c1) < float(cost)
 
 
+@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_solve_from_equals_solve_and_the_mpc_step():
     p = pendulum_params()
     U0 = jnp.zeros((N, 1))

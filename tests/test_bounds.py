@@ -241,6 +241,7 @@ def test_nonlinear_bounded_gradients_finite_differences(pendulum_bounded):
     assert float(grads[2]) < 0  # a looser limit can only lower the optimal cost
 
 
+@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_vmapped_bounds_equal_single_solves(pendulum_bounded):
     p, x0, solve, _ = pendulum_bounded
     his = jnp.asarray([0.8, 1.5, 3.0])
@@ -443,6 +444,7 @@ def test_mpc_applies_inputs_within_bounds(bounded_mpc):
     assert np.max(np.abs(np.asarray(unbounded.log.u[:steps]))) > 1.2
 
 
+@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_mpc_vmapped_bounds_equal_single_runs(bounded_mpc):
     _, run = bounded_mpc
     his = jnp.asarray([0.7, 1.0])
@@ -453,6 +455,7 @@ def test_mpc_vmapped_bounds_equal_single_runs(bounded_mpc):
         np.testing.assert_allclose(np.asarray(batch.log.u[i]), np.asarray(single.log.u), atol=1e-9)
 
 
+@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_sweep_and_fixed_closed_loop_take_bounds():
     p = pendulum_params()
     opts = MPC_OPTS.replace(max_steps=10)

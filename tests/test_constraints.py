@@ -196,6 +196,7 @@ def test_lq_inequality_matches_active_set_certificate(tight):
     assert np.all(lam[~active] == 0)
 
 
+@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_infeasible_status_not_nan_and_vmapped_batch():
     opts = jilqr.Options(max_iterations=30, constraints=jilqr.ALOptions(max_outer_iterations=25))
     ps = [lq_params("equality"), lq_params("infeasible"), lq_params("inequality")]
