@@ -49,9 +49,13 @@ def test_step_does_not_recompile():
     state = jilqr.mpc.init_state(problem, jnp.zeros(2), jnp.zeros((30, 1)), p)
     f = jax.jit(jilqr.mpc.step, static_argnames=("problem", "options", "plant"))
     key = jax.random.PRNGKey(0)
-    for i in range(5):
+    # jit wrappers of one function share a cache (other test files in this worker may
+    # have filled it): count the entries this loop adds after its first call.
+    state, info, _ = f(problem, state, p, jax.random.fold_in(key, 0), 0.1, PEND_OPTS)
+    first = f._cache_size()
+    for i in range(1, 5):
         state, info, _ = f(problem, state, p, jax.random.fold_in(key, i), 0.1, PEND_OPTS)
-    assert f._cache_size() == 1
+    assert f._cache_size() == first
     assert info.x.shape == (2,)
 
 
