@@ -66,9 +66,3 @@ def safe(bounds):
     ok = (lower <= upper) & (lower < jnp.inf) & (upper > -jnp.inf)
     return jnp.where(ok, lower, -jnp.inf), jnp.where(ok, upper, jnp.inf)
 
-
-def shift(bounds):
-    """Bounds of a plan shifted by one stage (the last stage repeated), for MPC."""
-    if bounds is None:
-        return None
-    return tuple(jnp.concatenate([b[1:], b[-1:]], axis=0) for b in bounds)
