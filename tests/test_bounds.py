@@ -147,6 +147,7 @@ def test_lq_with_bounds_matches_dense_box_qp(seed, nm):
     assert np.sum(np.isclose(np.abs(ref), width)) >= 1
 
 
+@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_lq_bounded_gradient_matches_dense_kkt():
     """d U*/d x0 with the active set held fixed: from the dense QP, u_F = -H_FF^-1 (g_F + H_FA u_A)."""
     rng = np.random.default_rng(3)

@@ -24,6 +24,7 @@ ONE_STEP = jilqr.Options(max_iterations=1)
     N=st.integers(1, 6),
     seed=st.integers(0, 2**31 - 1),
 )
+@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_lq_one_iteration_reaches_kkt_optimum(n, m, N, seed):
     rng = np.random.default_rng(seed)
     p = random_lq(rng, n, m)
