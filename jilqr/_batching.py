@@ -33,10 +33,10 @@ from jax.custom_batching import custom_vmap
 
 
 def chunk_size(batch: int) -> int:
-    """Sub-batch size for a batch of `batch` members: an eighth of it, at least one.
-    Measured (benchmarks/bench_batching.py): one warm MPC step of a 64-member batch costs
-    about as much as ~3 steps of an 8-member one, so compacting pays while few members are
-    active, and the whole batch runs once more than `chunk` are."""
+    """Sub-batch size for a batch of `batch` members: an eighth of it, at least one. Not
+    tuned: at batch 64 a vmapped warm acrobot step cost 264 ms against 36 ms at batch 8
+    (benchmarks/bench_batched_pieces.py), so a sub-batch of 8 costs a seventh of the whole
+    batch; the whole batch runs once more than `chunk` members are active."""
     return max(1, batch // 8)
 
 
