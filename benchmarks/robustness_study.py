@@ -100,14 +100,15 @@ def jobs():
     for corr in ("none", "parameters"):
         out.append((f"n0-euler-{corr}", corr, "euler", 0.0, nominal + fine, [0]))
         out.append((f"n0-rk4-{corr}", corr, "rk4", 0.0, nominal, [0]))
+    # l2 does not enter eq. 12 (only the drawing): its plants are the nominal one, so the
+    # noisy cells skip them (their noise-0 rows show it).
+    big = [c for c in big if not c[0].startswith("l2x")]
     first = [c for c in big if c[0] in ("m2x0.8", "m2x1.2")]
     big = first + [c for c in big if c not in first]
     for corr in ("parameters", "none"):
         cells = [(f"n01-euler-{corr}-{label}", corr, "euler", 0.1, [(label, scale)], seeds20)
                  for label, scale in big]
         out += cells[1:2] + [(f"n01-rk4-{corr}", corr, "rk4", 0.1, nominal, seeds20)] + cells[:1] + cells[2:]
-    for corr in ("parameters", "none"):
-        out.append((f"n01-euler-{corr}-nominal", corr, "euler", 0.1, nominal, seeds20))
     for corr in ("disturbance", "disturbance-h50"):
         # a subset first (the offset-free comparison), then the rest of the grid
         sub = [c for c in fine if c[0] in ("m2x1.1", "m2x1.2", "I1x0.8", "l1x1.2", "lc2x0.8")]
@@ -177,9 +178,12 @@ def load(paths):
     for path in paths.split(","):
         with open(path) as f:
             new = [json.loads(line) for line in f if line.strip()]
-        if "stale" in os.path.basename(path):  # results of the version before the warm-start fix
-            for rec in new:
-                rec["correction"] += " (stale warm start)"
+        base = os.path.basename(path)
+        for tag, suffix in (("stale", " (stale warm start)"), ("before_fallback", " (no open-loop fallback)")):
+            if tag in base:  # results of an earlier version (docs/robustness.md says which)
+                for rec in new:
+                    if rec["correction"] == "parameters":
+                        rec["correction"] += suffix
         records += new
     return records
 
@@ -207,7 +211,8 @@ def report(path, out_md, figure):
     for rec in records:
         for row in rec["rows"]:
             cells.setdefault((rec["noise_std"], rec["plant"], rec["correction"], row["perturbation"]), []).append(row)
-    corrs = [c for c in ("none", "parameters", "disturbance", "disturbance-h50", "parameters (stale warm start)")
+    corrs = [c for c in ("none", "parameters", "disturbance", "disturbance-h50", "parameters (no open-loop fallback)",
+                        "parameters (stale warm start)")
              if any(k[2] == c for k in cells)]
     lines = []
 

@@ -403,17 +403,31 @@ def update(est, problem: Problem, params, cs: CorrectionState, x, u, x_next, t) 
                         status=status.astype(jnp.int32), active=cs.active & ~diverged)
 
 
-def _consistent_warm_start(plan_problem, plan_params, state, bounds, t):
+def _consistent_warm_start(plan_problem, plan_params, state, bounds, t, batched=True):
     """The warm start rolled out again under the model that this step plans with, from the
     measured state, under the plan's feedback law. The estimate changed since the plan was
     shifted, and a plan that is not a rollout of the planning model has a cost that no real
     rollout matches: iLQR would reject every step and mu explode (as with the ``"shift"``
-    warm start). Where the model did not change, the rollout reproduces the plan exactly."""
+    warm start). Where the model did not change, the rollout reproduces the plan exactly.
+
+    When the estimate jumped (the first updates of a run), the plan's feedback gains
+    (hundreds, after a cold solve) can drive that rollout far off: inputs of thousands, a
+    cosh input cost of inf, and a solve that gives up at once (status NONFINITE) and leaves
+    the loop applying a stale plan open loop. Then the open-loop rollout of the plan's
+    inputs under the planning model is the warm start; under `vmap` only the members that
+    need it run it (`_batching`). If that fails too, the shifted plan stays."""
+    from ._batching import update_if
     from ._linesearch import forward_pass
 
-    X, U, _ = forward_pass(plan_problem, state.X, state.U, state.K, jnp.zeros_like(state.U), 0.0, plan_params,
-                           x_start=state.x, bounds=bounds, t0=t)
-    ok = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(U))
+    def rollout(_, X, U, K, p, x_start, b, t0):
+        Xr, Ur, cost = forward_pass(plan_problem, X, U, K, jnp.zeros_like(U), 0.0, p, x_start=x_start, bounds=b,
+                                    t0=t0)
+        ok = jnp.isfinite(cost) & jnp.all(jnp.isfinite(Xr)) & jnp.all(jnp.isfinite(Ur))
+        return Xr, Ur, ok
+
+    X, U, ok = rollout(None, state.X, state.U, state.K, plan_params, state.x, bounds, t)
+    X, U, ok = update_if(~ok, rollout, (X, U, ok), state.X, state.U, jnp.zeros_like(state.K), plan_params, state.x,
+                         bounds, t, batched=batched)
     return state._replace(X=jnp.where(ok, X, state.X), U=jnp.where(ok, U, state.U))
 
 
@@ -431,7 +445,8 @@ def corrected_step(step_fn, problem: Problem, state, params, key, noise_std, opt
     t = jnp.asarray(t, jnp.int32)
     plan_problem, plan_params = planning_model(est, problem, params, cs, t)
     if options.warm_start == "feedback":
-        state = _consistent_warm_start(plan_problem, plan_params, state, bounds, t)
+        state = _consistent_warm_start(plan_problem, plan_params, state, bounds, t,
+                                       batched=options.solver.batch_decisions)
     true_params = params if plant_params is None else plant_params
     if plant is None:
         def true_plant(x, u, tt, pp):

@@ -348,6 +348,9 @@ class MPCResult(NamedTuple):
     - `final_error`: the goal test's distance of the final state (NaN without one).
     - `first_iterations`: iLQR iterations of the first (cold) solve.
     - `state`: the final `MPCState`.
+
+    `nonfinite_solves` counts the steps whose solve could not start (status NONFINITE: the
+    warm start's cost was not finite, and the step applied its plan unoptimized).
     """
 
     log: MPCLog
@@ -356,6 +359,14 @@ class MPCResult(NamedTuple):
     final_error: jax.Array
     first_iterations: jax.Array
     state: MPCState
+
+    @property
+    def nonfinite_solves(self) -> jax.Array:
+        """Number of MPC steps whose solve ended with status NONFINITE (its warm start had a
+        non-finite cost, so the plan was applied without an iteration). Works batched."""
+        S = self.log.status.shape[-1]
+        ran = jnp.arange(S) < jnp.asarray(self.steps)[..., None]
+        return jnp.sum((self.log.status == Status.NONFINITE) & ran, axis=-1)
 
     @property
     def X(self):

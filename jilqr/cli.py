@@ -361,6 +361,8 @@ def _cmd_swingup(args):
         "max_mu": float(np.nanmax(np.asarray(result.log.mu[:steps]))) if steps else None,
         "max_abs_u": float(np.max(np.abs(U))) if steps else None,
         "final_error": float(result.final_error),
+        "solve_status": {jilqr.Status.name_of(k): int(c) for k, c in enumerate(np.bincount(
+            np.asarray(result.log.status[:steps]), minlength=1)) if c},
         "compile_s": compile_s,
         "wall_s": wall_s,
         "sim_time_s": steps * dt,
@@ -381,6 +383,11 @@ def _cmd_swingup(args):
         print(f"  warm iterations/step    mean {summary['mean_warm_iterations']:.2f}, "
               f"max {int(iters[1:].max())} ({hist})")
     print(f"  final error             {summary['final_error']:.4f} (goal < {options.goal_tol:g})")
+    if steps:
+        print("  solve status            " + ", ".join(f"{k}: {c}" for k, c in summary["solve_status"].items()))
+        if summary["solve_status"].get("nonfinite"):
+            print(f"  WARNING: {summary['solve_status']['nonfinite']} MPC steps applied their plan unoptimized "
+                  "(non-finite warm start)", file=sys.stderr)
     if scale or args.plant_integrator:
         scaled = ", ".join(f"{k} x{v:g}" for k, v in scale.items()) or "model parameters"
         print(f"  plant                   {scaled}, {summary['plant']['integrator']}")

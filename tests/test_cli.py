@@ -26,7 +26,7 @@ def _marked(names):
 # The keys of `jilqr swingup --json` (the acrobot's before issue 12, plus "system").
 KEYS = {"system", "scenario", "u_max", "first_iterations", "mpc_steps", "reached", "iterations_per_step",
         "mean_warm_iterations", "max_mu", "max_abs_u", "final_error", "compile_s", "wall_s", "sim_time_s",
-        "realtime_factor", "ms_per_mpc_step"}
+        "realtime_factor", "ms_per_mpc_step", "solve_status"}
 SCENARIO = {"init", "cost", "noise_std", "seed", "warm_start", "horizon", "dtype", "max_steps"}
 FIGURES = ("fig1_snapshots.png", "fig2_states.png", "fig3_input.png", "iterations.png")
 

@@ -251,3 +251,68 @@ def test_disturbed_problem_keeps_costs_constraints_and_is_cached():
     assert float(a.l(x, u, 12, dp)) == float(PENDULUM.running_cost(x, u, p))
     assert float(a.lf(x, 12, dp)) == float(PENDULUM.final_cost(x, p))
     np.testing.assert_allclose(a.inequality(x, u, 12, dp), u - 3.0)
+
+
+def _plan_with_huge_gains(gain=1e8):
+    """A pendulum plan that is a rollout of its inputs under the nominal model, with
+    feedback gains so large that any deviation from the plan blows up."""
+    p = pendulum_params()
+    U = 0.5 * jnp.sin(jnp.arange(N, dtype=jnp.float64))[:, None]
+    X, _ = jilqr.rollout(PENDULUM, jnp.array([0.1, 0.0]), U, p)
+    state = jilqr.mpc.init_state(PENDULUM, X[0], U, p, correction=PARAMS)
+    return p, state._replace(K=jnp.full((N, 1, 2), gain))
+
+
+def test_warm_start_falls_back_to_the_open_loop_rollout():
+    """After a jump of the estimate, the plan's feedback law rolled out under the new model
+    can overflow (a cost of inf, a solve that cannot start); the warm start is then the
+    open-loop rollout of the plan's inputs under the new model (reference: jilqr.rollout).
+    Where the model did not change, the feedback rollout reproduces the plan, gains or not."""
+    from jilqr._linesearch import forward_pass
+
+    p, state = _plan_with_huge_gains()
+    heavy = dict(p, mass=1.3 * p["mass"])
+    t = jnp.asarray(0)
+    # the case is real: the feedback rollout under the heavier model overflows
+    _, _, cost = forward_pass(PENDULUM, state.X, state.U, state.K, jnp.zeros_like(state.U), 0.0, heavy,
+                              x_start=state.x)
+    assert not np.isfinite(float(cost))
+    ws = _correction._consistent_warm_start(PENDULUM, heavy, state, None, t)
+    X_ref, _ = jilqr.rollout(PENDULUM, state.x, state.U, heavy)
+    np.testing.assert_allclose(ws.X, X_ref, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(ws.U, state.U)
+    same = _correction._consistent_warm_start(PENDULUM, p, state, None, t)
+    np.testing.assert_allclose(same.X, state.X, rtol=0, atol=1e-12)
+    # vmapped (one member falls back, one does not) equals the single calls
+    both = jax.vmap(lambda m: _correction._consistent_warm_start(PENDULUM, dict(p, mass=m), state, None, t))(
+        jnp.stack([heavy["mass"], p["mass"]]))
+    np.testing.assert_array_equal(both.X[0], ws.X)
+    np.testing.assert_array_equal(both.X[1], same.X)
+
+
+def test_step_after_an_estimate_jump_iterates():
+    """The MPC step with the jumped estimate starts its solve (no NONFINITE status) and
+    iterates, where it used to apply the stale plan unoptimized."""
+    p, state = _plan_with_huge_gains()
+    cs = state.correction._replace(delta=jnp.array([0.3]))  # the estimate: mass x 1.3
+    opts = OPTS.replace(correction=PARAMS)
+    _, info, _ = jax.jit(lambda s: jilqr.mpc.step(PENDULUM, s, p, jax.random.PRNGKey(0), 0.0, opts))(
+        state._replace(correction=cs))
+    assert int(info.status) != jilqr.Status.NONFINITE
+    assert int(info.iterations) > 0
+
+
+def test_nonfinite_solves_are_counted():
+    """`MPCResult.nonfinite_solves`: a plan whose last input is NaN has a NaN cost at every
+    step (the shift keeps it); each step applies its first input unoptimized. Batched too."""
+    p = pendulum_params()
+    U_bad = jnp.zeros((N, 1)).at[-1].set(jnp.nan)
+
+    def run(U):
+        return jilqr.mpc.run_fixed(PENDULUM, jnp.zeros(2), U, p, steps=5, options=OPTS)
+
+    r = run(U_bad)
+    assert int(r.nonfinite_solves) == 5
+    assert np.all(np.asarray(r.log.status) == jilqr.Status.NONFINITE)
+    rb = jax.vmap(run)(jnp.stack([U_bad, jnp.zeros((N, 1))]))
+    np.testing.assert_array_equal(rb.nonfinite_solves, [5, 0])
