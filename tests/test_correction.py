@@ -316,3 +316,22 @@ def test_nonfinite_solves_are_counted():
     assert np.all(np.asarray(r.log.status) == jilqr.Status.NONFINITE)
     rb = jax.vmap(run)(jnp.stack([U_bad, jnp.zeros((N, 1))]))
     np.testing.assert_array_equal(rb.nonfinite_solves, [5, 0])
+
+
+def test_general_constraints_with_parameter_estimation():
+    """A pendulum with a general inequality constraint (an input limit u <= 1.2 written as
+    `Problem.inequality`, handled by the augmented Lagrangian) and a heavier plant: the
+    corrected closed loop estimates the plant's mass and its plans keep the constraint."""
+    p = pendulum_params()
+    limited = jilqr.Problem(PENDULUM.dynamics, PENDULUM.running_cost, PENDULUM.final_cost,
+                            inequality=lambda x, u, p: jnp.concatenate([u - 1.2, -u - 1.2]))
+    opts = OPTS.replace(correction=PARAMS, solver=jilqr.Options(
+        tol=1e-8, max_iterations=50, constraints=jilqr.ALOptions(tol=1e-6)))
+    r = jilqr.mpc.run_fixed(limited, jnp.zeros(2), jnp.zeros((N, 1)), p, steps=40, options=opts,
+                            plant_params=dict(p, mass=jnp.asarray(1.3)))
+    assert r.state.constraints is not None
+    u = np.asarray(r.log.u)
+    assert np.max(np.abs(u)) <= 1.2 + 1e-4
+    assert np.max(np.abs(u)) >= 1.1  # the limit is active somewhere
+    assert int(r.state.correction.status) == 0
+    assert abs(jilqr.mpc.estimate(PARAMS, p, r.state.correction)["mass"] - 1.3) < 2e-3
