@@ -314,8 +314,12 @@ def test_nonfinite_solves_are_counted():
     r = run(U_bad)
     assert int(r.nonfinite_solves) == 5
     assert np.all(np.asarray(r.log.status) == jilqr.Status.NONFINITE)
-    rb = jax.vmap(run)(jnp.stack([U_bad, jnp.zeros((N, 1))]))
-    np.testing.assert_array_equal(rb.nonfinite_solves, [5, 0])
+    # batched: a stack of results (as vmap returns them), one clean run beside it, the
+    # padding past `steps` of a shorter run not counted
+    clean = run(jnp.zeros((N, 1)))
+    short = r._replace(steps=jnp.asarray(3, jnp.int32))
+    rb = jax.tree.map(lambda *a: jnp.stack(a), r, clean, short)
+    np.testing.assert_array_equal(rb.nonfinite_solves, [5, 0, 3])
 
 
 def test_general_constraints_with_parameter_estimation():
