@@ -131,6 +131,14 @@ class ParameterEstimator:
       that leaves it is rejected and reported.
     - `divergence_ratio`, `warmup`, `error_filter`: the divergence test, as
       `DisturbanceEstimator`.
+    - `identify_steps`: an identification phase before the first plan (default 0: none).
+      For the first `identify_steps` MPC steps the loop solves nothing: it applies a probe,
+      ``u_j = probe_amplitude sin(2 pi (j + 1) t / probe_period)`` on input j (plus the
+      input noise, saturated at the bounds), and the estimator learns from it; the first
+      solve, at step `identify_steps`, is then a cold solve of the initial plan with the
+      estimate. Those steps log status `Status.NOT_SOLVED`. Why: a swing begun under a
+      wrong model is not saved by a correct model later (docs/robustness.md, "The
+      identification phase").
     """
 
     names: tuple = ()
@@ -141,6 +149,9 @@ class ParameterEstimator:
     divergence_ratio: float = 4.0
     warmup: int = 20
     error_filter: float = 0.05
+    identify_steps: int = 0
+    probe_amplitude: float = 1.0
+    probe_period: int = 100
 
     method = "parameters"
 
@@ -162,6 +173,14 @@ class ParameterEstimator:
             raise ValueError(f"ParameterEstimator: forgetting must be in (0, 1], got {self.forgetting}")
         if not self.prior_std > 0 or not self.max_deviation > 0:
             raise ValueError("ParameterEstimator: prior_std and max_deviation must be > 0")
+        if int(self.identify_steps) != self.identify_steps or self.identify_steps < 0:
+            raise ValueError(f"ParameterEstimator: identify_steps must be an int >= 0, got {self.identify_steps}")
+        if int(self.probe_period) != self.probe_period or self.probe_period < 1:
+            raise ValueError(f"ParameterEstimator: probe_period must be an int >= 1, got {self.probe_period}")
+        if not self.probe_amplitude >= 0:
+            raise ValueError(f"ParameterEstimator: probe_amplitude must be >= 0, got {self.probe_amplitude}")
+        object.__setattr__(self, "identify_steps", int(self.identify_steps))
+        object.__setattr__(self, "probe_period", int(self.probe_period))
         _check_common(self)
 
 
@@ -462,7 +481,48 @@ def corrected_step(step_fn, problem: Problem, state, params, key, noise_std, opt
         def inner_plant(x, u, pp):
             return true_plant(x, u, t, pp)
     inner_options = options.replace(correction=None)
-    new, info, sol = step_fn(plan_problem, state._replace(correction=None), plan_params, key, noise_std,
-                             inner_options, inner_plant, true_params, bounds, t, **kw)
+    K = getattr(est, "identify_steps", 0)
+    if K == 0:
+        new, info, sol = step_fn(plan_problem, state._replace(correction=None), plan_params, key, noise_std,
+                                 inner_options, inner_plant, true_params, bounds, t, **kw)
+    else:
+        new, info, sol = _probe_or_step(step_fn, est, plan_problem, state._replace(correction=None), plan_params, key,
+                                        noise_std, inner_options, inner_plant, true_params, bounds, t, **kw)
     cs = update(est, problem, params, cs, state.x, info.u, info.x, t)
     return new._replace(correction=cs), info, sol
+
+
+def probe_input(est: ParameterEstimator, t, m: int, dtype):
+    """The identification probe at MPC step t: ``A sin(2 pi (j + 1) t / period)`` on input j."""
+    j = jnp.arange(1, m + 1, dtype=dtype)
+    phase = 2 * jnp.pi * j * jnp.asarray(t, dtype) / est.probe_period
+    return jnp.asarray(est.probe_amplitude, dtype) * jnp.sin(phase)
+
+
+def _probe_or_step(step_fn, est, plan_problem, state, plan_params, key, noise_std, options, plant, plant_params,
+                   bounds, t, active=None):
+    """The identification phase: before step `identify_steps` apply the probe and keep the
+    initial plan (its inputs are not shifted, so the first solve starts from them); from
+    then on the ordinary step. The step's solve is skipped while probing (under `vmap`
+    too: it gets ``active=False``); the rest of it is computed and discarded."""
+    from ._mpc import StepInfo
+    from ._solution import Status
+
+    probing = t < est.identify_steps
+    solve_active = ~probing if active is None else (active & ~probing)
+    new, info, sol = step_fn(plan_problem, state, plan_params, key, noise_std, options, plant, plant_params, bounds,
+                             t, active=solve_active)
+    m, dtype = state.U.shape[1], state.U.dtype
+    u = probe_input(est, t, m, dtype) + noise_std * jax.random.normal(key, (m,), dtype)
+    if bounds is not None:
+        u = jnp.clip(u, bounds[0][0], bounds[1][0])
+    x_next = plant(state.x, u, t, plant_params) if plan_problem.time_varying else plant(state.x, u, plant_params)
+    nan = jnp.asarray(jnp.nan, dtype)
+    probe_info = StepInfo(x=x_next, u=u, iterations=jnp.zeros_like(info.iterations), mu=nan, alpha=nan, cost=nan,
+                          status=jnp.asarray(Status.NOT_SOLVED, info.status.dtype))
+    probe_state = state._replace(x=x_next)
+
+    def pick(a, b):
+        return jax.tree.map(lambda p, q: jnp.where(probing, p, q), a, b)
+
+    return pick(probe_state, new), pick(probe_info, info), sol

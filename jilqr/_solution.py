@@ -19,6 +19,7 @@ class Status(enum.IntEnum):
     NONFINITE = 3
     INVALID_BOUNDS = 4
     CONSTRAINT_VIOLATION = 5
+    NOT_SOLVED = 6
 
     @classmethod
     def name_of(cls, code) -> str:
@@ -61,6 +62,10 @@ _MESSAGES = {
         "constraint_violation: the augmented Lagrangian stopped at ALOptions.max_outer_iterations "
         "(or the penalty cap) with the constraint violation still above ALOptions.tol (an "
         "infeasible problem, or raise max_outer_iterations / penalty_max)"
+    ),
+    Status.NOT_SOLVED: (
+        "not_solved: this MPC step ran no solve by design (a probe step of the identification "
+        "phase, ParameterEstimator.identify_steps); it applied the probe input"
     ),
 }
 
