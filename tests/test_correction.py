@@ -53,6 +53,12 @@ def test_options_and_errors():
         jilqr.ParameterEstimator(names=("mass",), forgetting=1.5)
     with pytest.raises(ValueError, match="gain"):
         jilqr.DisturbanceEstimator(gain=0.0)
+    with pytest.raises(ValueError, match="identify_steps"):
+        jilqr.ParameterEstimator(names=("mass",), identify_steps=-1)
+    with pytest.raises(ValueError, match="probe_period"):
+        jilqr.ParameterEstimator(names=("mass",), identify_steps=5, probe_period=0)
+    with pytest.raises(ValueError, match="probe_amplitude"):
+        jilqr.ParameterEstimator(names=("mass",), identify_steps=5, probe_amplitude=-1.0)
     assert jilqr.ParameterEstimator(names="mass").names == ("mass",)
     p = pendulum_params()
     with pytest.raises(ValueError, match="no key 'mas'"):
@@ -339,3 +345,49 @@ def test_general_constraints_with_parameter_estimation():
     assert np.max(np.abs(u)) >= 1.1  # the limit is active somewhere
     assert int(r.state.correction.status) == 0
     assert abs(jilqr.mpc.estimate(PARAMS, p, r.state.correction)["mass"] - 1.3) < 2e-3
+
+
+IDENT = jilqr.ParameterEstimator(names=("mass",), forgetting=0.95, identify_steps=6, probe_amplitude=0.8,
+                                 probe_period=8)
+
+
+def test_identification_phase_probes_then_solves_cold():
+    """identify_steps = K: steps 0..K-1 apply the probe A sin(2 pi t / period) (no noise
+    here) and solve nothing (status NOT_SOLVED); the estimator learns from them; step K
+    solves the initial plan cold, under the estimate. Reference for the first solve: a
+    jilqr.solve from the state after the probe, with the estimated mass, from the initial
+    plan (zeros)."""
+    K, p = IDENT.identify_steps, pendulum_params()
+    plant_p = dict(p, mass=jnp.asarray(1.3))
+    r = _fixed(IDENT, steps=K + 4, plant_params=plant_p)
+    t = np.arange(K)
+    np.testing.assert_allclose(np.asarray(r.log.u[:K, 0]), 0.8 * np.sin(2 * np.pi * t / 8), rtol=0, atol=1e-14)
+    status = np.asarray(r.log.status)
+    assert np.all(status[:K] == jilqr.Status.NOT_SOLVED) and np.all(status[K:] == jilqr.Status.CONVERGED)
+    assert np.all(np.asarray(r.log.iterations[:K]) == 0) and int(r.log.iterations[K]) > 0
+    assert "probe" in jilqr.Status.message(jilqr.Status.NOT_SOLVED)
+    # the plant state after the probe is the plant's own rollout of the probe
+    X_probe, _ = jilqr.rollout(PENDULUM, jnp.zeros(2), r.log.u[:K], plant_p)
+    np.testing.assert_allclose(r.log.x[K], X_probe[-1], rtol=0, atol=1e-12)
+    # the first solve: cold, from the state after the probe, with the estimate of then
+    probe_only = _fixed(IDENT, steps=K, plant_params=plant_p)
+    mass_K = jilqr.mpc.estimate(IDENT, p, probe_only.state.correction)["mass"]
+    assert abs(mass_K - 1.3) < 0.05  # the probe alone identified the mass roughly
+    sol = jilqr.solve(PENDULUM, r.log.x[K], jnp.zeros((N, 1)), dict(p, mass=jnp.asarray(mass_K)),
+                      OPTS.solver)
+    np.testing.assert_allclose(r.log.u[K], sol.U[0], rtol=1e-6, atol=1e-8)
+
+
+def test_identification_phase_vmapped_and_with_bounds():
+    """Vmapped seeds (the probe steps decided per member by select) equal single runs, and
+    the probe saturates at the bounds like any applied input."""
+    p = pendulum_params()
+    plant_p = dict(p, mass=jnp.asarray(1.3))
+    run = lambda k: _fixed(IDENT, steps=12, plant_params=plant_p, key=k, noise=0.2, bounds=(-0.7, 0.7))  # noqa: E731
+    batched = jax.vmap(run)(jnp.arange(2))
+    for b in range(2):
+        single = run(b)
+        np.testing.assert_allclose(batched.log.x[b], single.log.x, rtol=1e-9, atol=1e-10)
+        np.testing.assert_array_equal(batched.log.status[b], single.log.status)
+    assert float(jnp.max(jnp.abs(batched.log.u))) <= 0.7
+    assert float(jnp.max(jnp.abs(batched.log.u[:, :IDENT.identify_steps]))) == 0.7  # the probe saturated
