@@ -432,8 +432,11 @@ def _resolve(args) -> dict:
     if not corrections or len(set(corrections)) != len(corrections):
         raise cli.CLIError(f"--correction: expected distinct values from {','.join(cli.CORRECTIONS)}, "
                            f"got {args.correction!r}")
+    if args.identify_steps and "parameters" not in corrections:
+        raise cli.CLIError("--identify-steps applies to --correction parameters only")
     for c in corrections:
-        cli.get_correction(s, c)  # checks the name and that the system has parameters to estimate
+        # checks the name and that the system has parameters to estimate
+        cli.get_correction(s, c, args.identify_steps if c == "parameters" else 0)
     cli.get_plant(s, args.plant_integrator)
     return dict(system=s, cost=cost, problem=problem, horizon=horizon, dtype=dtype, params=params,
                 labels=labels, inits=inits, max_steps=cli.get_max_steps(s, args.max_steps, horizon),
@@ -458,6 +461,8 @@ def _result_args(args, resolved: dict | None = None) -> dict:
         out["plant_integrator"] = args.plant_integrator
     if r["corrections"] != ["none"]:
         out["correction"] = r["corrections"]
+    if args.identify_steps:
+        out["identify_steps"] = args.identify_steps
     return out
 
 
@@ -532,7 +537,8 @@ def _cmd_sweep(args):
                 print(f"jilqr sweep: cell {name}", file=sys.stderr)
             results[name] = sweep_to_dir(
                 cell_out, cell_args, problem, x0, params, seeds=seeds, noise_stds=noise_stds, inits=inits,
-                horizon=horizon, options=options.replace(correction=cli.get_correction(s, corr)),
+                horizon=horizon, options=options.replace(correction=cli.get_correction(
+                    s, corr, args.identify_steps if corr == "parameters" else 0)),
                 batch=args.batch, progress=not args.quiet, after_batch=after_batch, bounds=bounds, m=s.m,
                 plant=plant, plant_params=cli.plant_params(params, scale) if scale else None)
     except SweepDirError as e:

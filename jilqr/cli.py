@@ -189,12 +189,17 @@ def _model_dt(params):
     return params.model.dt
 
 
-def get_correction(s, name: str | None):
+def get_correction(s, name: str | None, identify_steps: int = 0):
     """The `MPCOptions.correction` for ``--correction``: ``None``, a `DisturbanceEstimator`
     (on every state component, over the whole horizon), or a `ParameterEstimator` of the
-    system's default subset (`System.estimation_names`)."""
+    system's default subset (`System.estimation_names`), with an identification phase of
+    `identify_steps` probe steps (``--identify-steps``; parameters only)."""
     import jilqr
 
+    if identify_steps and name != "parameters":
+        raise CLIError(f"--identify-steps applies to --correction parameters only, not {name or 'none'!r}")
+    if identify_steps < 0:
+        raise CLIError(f"--identify-steps must be >= 0, got {identify_steps}")
     if name is None or name == "none":
         return None
     if name == "disturbance":
@@ -204,7 +209,7 @@ def get_correction(s, name: str | None):
         if not names:
             raise CLIError(f"--correction parameters: system {s.name!r} has no model parameters to estimate "
                            f"(its params.model holds only dt)")
-        return jilqr.ParameterEstimator(names=names)
+        return jilqr.ParameterEstimator(names=names, identify_steps=identify_steps)
     raise CLIError(f"--correction: expected one of {', '.join(CORRECTIONS)}, got {name!r}")
 
 
@@ -315,7 +320,7 @@ def _cmd_swingup(args):
     scale = parse_plant_scale(s, args.plant_scale)
     plant = get_plant(s, args.plant_integrator)
     pp = plant_params(p, scale) if scale else None
-    correction = get_correction(s, args.correction)
+    correction = get_correction(s, args.correction, args.identify_steps)
     options = mpc_options(s, warm_start=args.warm_start, max_steps=S, correction=correction)
     key = jax.random.PRNGKey(args.seed)
     noise = jnp.asarray(args.noise_std, dtype)
@@ -342,6 +347,7 @@ def _cmd_swingup(args):
 
     steps = int(result.steps)
     iters = np.asarray(result.log.iterations[:steps])
+    K0 = getattr(correction, "identify_steps", 0) or 0  # probe steps before the first solve
     X = np.asarray(result.log.x[: steps + 1])
     U = np.asarray(result.log.u[:steps])
     dt = float(p.model.dt)
@@ -353,11 +359,12 @@ def _cmd_swingup(args):
             "max_steps": S,
         },
         "u_max": args.u_max,
-        "first_iterations": int(result.first_iterations),
+        # the first solve: step 0, or the step after an identification phase
+        "first_iterations": int(iters[K0]) if steps > K0 else int(result.first_iterations),
         "mpc_steps": steps,
         "reached": bool(result.reached),
         "iterations_per_step": [int(v) for v in iters],
-        "mean_warm_iterations": float(iters[1:].mean()) if steps > 1 else None,
+        "mean_warm_iterations": float(iters[K0 + 1:].mean()) if steps > K0 + 1 else None,
         "max_mu": float(np.nanmax(np.asarray(result.log.mu[:steps]))) if steps else None,
         "max_abs_u": float(np.max(np.abs(U))) if steps else None,
         "final_error": float(result.final_error),
@@ -377,11 +384,11 @@ def _cmd_swingup(args):
           f"{'; paper: ' + str(PAPER_REFERENCE['mpc_steps']) if s.name == DEFAULT_SYSTEM else ''})")
     paper_first = _paper(s, str(PAPER_REFERENCE["first_iterations"]))
     print(f"  first solve iterations  {summary['first_iterations']}{paper_first}")
-    if steps > 1:
-        counts = np.bincount(iters[1:])
+    if steps > K0 + 1:
+        counts = np.bincount(iters[K0 + 1:])
         hist = ", ".join(f"{k}: {c}" for k, c in enumerate(counts) if c)
         print(f"  warm iterations/step    mean {summary['mean_warm_iterations']:.2f}, "
-              f"max {int(iters[1:].max())} ({hist})")
+              f"max {int(iters[K0 + 1:].max())} ({hist})")
     print(f"  final error             {summary['final_error']:.4f} (goal < {options.goal_tol:g})")
     if steps:
         print("  solve status            " + ", ".join(f"{k}: {c}" for k, c in summary["solve_status"].items()))
@@ -460,6 +467,10 @@ def plant_flags(sp, *, sweep: bool):
         sp.add_argument("--correction", choices=CORRECTIONS, default="none",
                         help="online model correction: none (default), disturbance (offset-free MPC) or parameters "
                              "(online estimation of the system's default subset; docs/robustness.md)")
+    sp.add_argument("--identify-steps", type=int, default=0, metavar="K",
+                    help="with --correction parameters: an identification phase of K MPC steps before the first "
+                         "solve, applying a probe input (ParameterEstimator.identify_steps; docs/robustness.md); "
+                         "default 0")
     sp.add_argument("--plant-integrator", choices=PLANT_INTEGRATORS, default=None,
                     help="integrate the plant with this method at the model's dt (default: the model's own "
                          "discrete dynamics)")

@@ -28,6 +28,10 @@ def test_plant_scale_parsing():
     (["sweep", "--correction", "none,magic", "--out", "unused"], "--correction: expected one of"),
     (["sweep", "--correction", "none,none", "--out", "unused"], "distinct values"),
     (["sweep", "--plant-scale", "nominal", "--plant-scale", "x=2", "--out", "unused"], "no model parameter 'x'"),
+    (["swingup", "--identify-steps", "40"], "--identify-steps applies to --correction parameters only"),
+    (["swingup", "--correction", "disturbance", "--identify-steps", "40"], "parameters only, not 'disturbance'"),
+    (["swingup", "--correction", "parameters", "--identify-steps", "-3"], "--identify-steps must be >= 0"),
+    (["sweep", "--correction", "none", "--identify-steps", "5", "--out", "unused"], "parameters only"),
 ])
 def test_flag_errors(argv, message, capsys):
     assert cli.main(argv) == 2
@@ -41,6 +45,7 @@ def test_correction_choices():
     est = cli.get_correction(a, "parameters")
     assert est.names == ("model.I1", "model.I2", "model.m1", "model.m2", "model.l1")
     assert isinstance(cli.get_correction(a, "disturbance"), jilqr.DisturbanceEstimator)
+    assert est.identify_steps == 0 and cli.get_correction(a, "parameters", 40).identify_steps == 40
     assert cli.get_plant(a, None) is None
     assert cli.get_plant(a, "rk4") is cli.get_plant(a, "rk4")  # cached: no recompilation
 
@@ -58,6 +63,21 @@ def test_swingup_with_a_wrong_model_and_a_correction(tmp_path, capsys):
     assert set(c["estimate"]) == {"model.m", "model.l", "model.b"}
     out = capsys.readouterr().out
     assert "plant                   m x1.3, euler" in out and "correction              parameters:" in out
+    assert summary["solve_status"] == {"converged": 5}
+
+
+def test_swingup_with_an_identification_phase(tmp_path, capsys):
+    """--identify-steps 3: three probe steps (status not_solved), then the first solve; the
+    summary's first_iterations is that solve's."""
+    js = tmp_path / "run.json"
+    cli.main(["swingup", "--system", "pendulum", "--horizon", "20", "--max-steps", "6", "--plant-scale", "m=1.3",
+              "--correction", "parameters", "--identify-steps", "3", "--json", str(js), "--quiet"])
+    summary = json.loads(js.read_text())
+    its = summary["iterations_per_step"]
+    assert its[:3] == [0, 0, 0] and its[3] > 0 and summary["first_iterations"] == its[3]
+    assert summary["solve_status"]["not_solved"] == 3
+    assert summary["correction"]["updates"] == 6
+    assert "not_solved: 3" in capsys.readouterr().out
 
 
 @pytest.mark.slow
