@@ -38,6 +38,8 @@ def corrections():
     return {
         "none": None,
         "parameters": jilqr.ParameterEstimator(names=SYSTEM.estimated_params),
+        # an identification phase of 40 probe steps (0.2 s) before the first solve
+        "parameters-identify": jilqr.ParameterEstimator(names=SYSTEM.estimated_params, identify_steps=40),
         "disturbance": jilqr.DisturbanceEstimator(components=(2, 3)),
         "disturbance-h50": jilqr.DisturbanceEstimator(components=(2, 3), horizon=50),
     }
@@ -105,9 +107,16 @@ def jobs():
     big = [c for c in big if not c[0].startswith("l2x")]
     first = [c for c in big if c[0] in ("m2x0.8", "m2x1.2")]
     big = first + [c for c in big if c not in first]
-    for corr in ("parameters", "none"):
+    for corr in ("parameters", "parameters-identify", "none"):
         cells = [(f"n01-euler-{corr}-{label}", corr, "euler", 0.1, [(label, scale)], seeds20)
                  for label, scale in big]
+        if corr == "parameters-identify":  # the inertia and lc2 cells first: where "parameters" failed
+            hard = [c for c in cells if c[4][0][0] in ("I1x0.8", "I1x1.2", "lc2x0.8", "lc2x1.2")]
+            cells = hard + [c for c in cells if c not in hard]
+            out += cells + [(f"n01-rk4-{corr}", corr, "rk4", 0.1, nominal, seeds20),
+                            (f"n0-euler-{corr}", corr, "euler", 0.0, nominal + fine, [0]),
+                            (f"n0-rk4-{corr}", corr, "rk4", 0.0, nominal, [0])]
+            continue
         out += cells[1:2] + [(f"n01-rk4-{corr}", corr, "rk4", 0.1, nominal, seeds20)] + cells[:1] + cells[2:]
     for corr in ("disturbance", "disturbance-h50"):
         # a subset first (the offset-free comparison), then the rest of the grid
@@ -211,7 +220,7 @@ def report(path, out_md, figure):
     for rec in records:
         for row in rec["rows"]:
             cells.setdefault((rec["noise_std"], rec["plant"], rec["correction"], row["perturbation"]), []).append(row)
-    corrs = [c for c in ("none", "parameters", "disturbance", "disturbance-h50", "parameters (no open-loop fallback)",
+    corrs = [c for c in ("none", "parameters", "parameters-identify", "disturbance", "disturbance-h50", "parameters (no open-loop fallback)",
                         "parameters (stale warm start)")
              if any(k[2] == c for k in cells)]
     lines = []
