@@ -194,7 +194,12 @@ def load(paths):
                     if rec["correction"] == "parameters":
                         rec["correction"] += suffix
         records += new
-    return records
+    seen, unique = set(), []  # a job run by two processes (two files) counts once
+    for rec in records:
+        if rec["job"] not in seen:
+            seen.add(rec["job"])
+            unique.append(rec)
+    return unique
 
 
 def _wilson(k, n, z=1.959964):
