@@ -196,8 +196,9 @@ def load(paths):
         records += new
     seen, unique = set(), []  # a job run by two processes (two files) counts once
     for rec in records:
-        if rec["job"] not in seen:
-            seen.add(rec["job"])
+        key = (rec["job"], rec["correction"])  # the earlier versions' files keep their own
+        if key not in seen:
+            seen.add(key)
             unique.append(rec)
     return unique
 

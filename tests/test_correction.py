@@ -198,6 +198,12 @@ def test_float32():
     assert abs(jilqr.mpc.estimate(PARAMS, p, cs)["mass"] - 1.3) < 0.01
     r = _fixed(DIST, steps=40, plant=pushed, dtype=jnp.float32, params=p)
     np.testing.assert_allclose(r.state.correction.disturbance, C, rtol=2e-3)
+    # the identification phase in float32: probe steps, then solves
+    r = _fixed(IDENT, steps=10, plant_params=plant_p, dtype=jnp.float32, params=p)
+    assert r.log.u.dtype == jnp.float32
+    status = np.asarray(r.log.status)
+    assert np.all(status[:IDENT.identify_steps] == jilqr.Status.NOT_SOLVED)
+    assert np.all(status[IDENT.identify_steps:] == jilqr.Status.CONVERGED)
 
 
 def test_bounds():
