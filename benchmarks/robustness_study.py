@@ -124,8 +124,8 @@ def jobs():
         out.append((f"n0sub-euler-{corr}", corr, "euler", 0.0, sub, [0]))
         out.append((f"n0-euler-{corr}", corr, "euler", 0.0, nominal + [c for c in fine if c not in sub], [0]))
         out.append((f"n0-rk4-{corr}", corr, "rk4", 0.0, nominal, [0]))
-    for corr in ("parameters", "none"):
-        for label, scale in mid:
+    for corr in ("parameters-identify", "parameters", "none"):
+        for label, scale in (c for c in mid if not c[0].startswith("l2x")):
             out.append((f"n01-euler-{corr}-{label}", corr, "euler", 0.1, [(label, scale)], seeds20))
     return out
 
