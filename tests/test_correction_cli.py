@@ -100,3 +100,20 @@ def test_sweep_over_model_error(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(argv) == 0  # resumes: nothing left to compute
     assert "computed 0 batches" in capsys.readouterr().out
+
+
+def test_sweep_manifest_records_the_identification_phase():
+    """--identify-steps changes the results, so it goes into the manifest (resuming with
+    another value is refused); without it the manifest keeps its old keys."""
+    import argparse
+
+    from jilqr import _sweep_cli
+
+    def result_args(argv):
+        parser = argparse.ArgumentParser()
+        _sweep_cli.register(parser.add_subparsers())
+        return _sweep_cli._result_args(parser.parse_args(["sweep", "--out", "unused", "--batch", "8"] + argv))
+
+    with_k = result_args(["--correction", "parameters", "--identify-steps", "5"])
+    assert with_k["identify_steps"] == 5 and with_k["correction"] == ["parameters"]
+    assert "identify_steps" not in result_args(["--correction", "parameters"])
