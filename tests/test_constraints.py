@@ -352,6 +352,7 @@ def test_gradient_lq_equals_dense_kkt_and_fd(tight):
     np.testing.assert_allclose(np.asarray(U_dot), np.asarray(fd), atol=2e-5)
 
 
+@pytest.mark.slow  # constrained gradients stay covered by test_gradient_lq_equals_dense_kkt_and_fd
 def test_gradient_nonlinear_fd(pm_solution):
     """d cost / d radius through the obstacle solution, against central differences.
 
