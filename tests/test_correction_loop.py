@@ -5,6 +5,7 @@ constraints, and the identification phase (`ParameterEstimator.identify_steps`).
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jilqr
 from jilqr import _correction
@@ -128,6 +129,7 @@ def test_identification_phase_probes_then_solves_cold():
     np.testing.assert_allclose(r.log.u[K], sol.U[0], rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.slow  # vmap of the correction stays covered by test_correction::test_vmapped_seeds_equal_single_runs
 def test_identification_phase_vmapped_and_with_bounds():
     """Vmapped seeds (the probe steps decided per member by select) equal single runs, and
     the probe saturates at the bounds like any applied input."""

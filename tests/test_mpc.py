@@ -198,6 +198,7 @@ def test_shift_warm_start_noiseless(noiseless_swingup):
     np.testing.assert_allclose(r.log.cost[1:steps], a.log.cost[1:steps], rtol=1e-10)
 
 
+@pytest.mark.slow  # a long scenario; seeds at noise 0.2 are also covered by the sweep tests
 def test_noise_02_feedback_warm_start_succeeds_for_several_seeds():
     keys = jax.random.split(jax.random.PRNGKey(42), 3)
     run = lambda k: jilqr.mpc.run(acrobot.problem(), X0, jnp.zeros((1000, 1)), P, key=k, noise_std=0.2,  # noqa: E731
