@@ -546,7 +546,9 @@ def run_chunked(problem: Problem, x0, U0, params=None, *, key=None, noise_std=0.
 
     ``callback(steps_done, max_steps)`` is called once with ``steps_done == 0`` when the
     loop is compiled and about to take its first step (so the time to that call is the
-    compile time), then after every chunk."""
+    compile time), then after every chunk. An exception raised by `callback` propagates
+    unchanged (e.g. to stop the loop early); the loop keeps no state between calls, so a
+    later call starts afresh."""
     x0, U0, noise_std, key = _as_inputs(problem, x0, U0, noise_std, key)
     bounds = _bounds.normalize(bounds, U0.shape[0], U0.shape[1], x0.dtype)
     carry = loop_init(problem, x0, U0, params, options, bounds)
