@@ -1,6 +1,76 @@
-import os
+"""Test-session set-up: float64, a persistent compilation cache shared by every process of
+the run, hypothesis profiles, and an optional per-test compile counter.
 
-import jax
+- **Compilation cache.** The suite is bound by XLA compilation. The two xdist workers, the
+  notebook kernels and the subprocess tests compile many of the same programs (the acrobot's
+  cold solve, the pendulum's closed loop), so every process of the run writes to and reads
+  from one persistent cache (``JAX_COMPILATION_CACHE_DIR``, default
+  ``~/.cache/jilqr/jax-tests``, outside the repository). It is set in ``os.environ`` before
+  JAX is imported, so subprocesses inherit it. A cached executable is the same program, so
+  every number is unchanged; ``JILQR_TEST_CACHE=0`` turns the cache off.
+- **Hypothesis.** The ``ci`` profile (the default) is derandomized, so a failure in CI
+  reproduces locally with the same examples, and prints the reproduction blob.
+  ``HYPOTHESIS_PROFILE=dev`` draws fresh examples each run.
+- **Compile counts.** ``JILQR_COUNT_COMPILES=path.json`` writes, per test, the number of XLA
+  compilations and their seconds (one file per xdist worker, ``path.<worker>.json``);
+  ``python tests/compile_table.py path`` prints the table.
+"""
+
+import json
+import os
+import pathlib
+
+if os.environ.get("JILQR_TEST_CACHE", "1") != "0":
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                          str(pathlib.Path.home() / ".cache" / "jilqr" / "jax-tests"))
+    # cache every program, however small or quick to compile: the suite compiles hundreds
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import jax  # noqa: E402  (after the cache variables above)
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-os.environ.setdefault("MPLBACKEND", "Agg")
+
+settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("dev", deadline=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+# ----------------------------------------------------------------------------- compile counts
+
+_COUNT_PATH = os.environ.get("JILQR_COUNT_COMPILES")
+_current = {"test": "<collection>"}
+_counts: dict = {}
+
+if _COUNT_PATH:
+    # per test: [XLA compilations, their seconds, persistent-cache hits, tracing seconds]
+    def _row():
+        return _counts.setdefault(_current["test"], [0, 0.0, 0, 0.0])
+
+    def _on_duration(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            _row()[0] += 1
+            _row()[1] += duration
+        elif event == "/jax/core/compile/jaxpr_trace_duration":
+            _row()[3] += duration
+
+    def _on_event(event, **kwargs):
+        if event == "/jax/compilation_cache/cache_hits":
+            _row()[2] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+    jax.monitoring.register_event_listener(_on_event)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _current["test"] = item.nodeid
+        yield
+        _current["test"] = "<between tests>"
+
+    def pytest_sessionfinish(session):
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(f"{_COUNT_PATH}.{worker}.json", "w") as f:
+            json.dump(_counts, f, indent=0)

@@ -251,3 +251,42 @@ def riccati_gains(problem, X, U, params):
         Vxx = Qxx + K[i].T @ Quu @ K[i] + K[i].T @ Qux + Qux.T @ K[i]
         Vxx = 0.5 * (Vxx + Vxx.T)
     return K
+
+
+# ----------------------------------------------------------------------------- pendulum closed loops
+# Shared by several test files (and the subprocesses they start): one goal function and one
+# MPCOptions per scenario, so that equal programs compile once.
+
+
+def pendulum_goal(x, params):
+    """Distance of the pendulum from the upright at rest."""
+    return jnp.abs(jilqr.costs.wrap(x[0] - jnp.pi)) + 0.1 * jnp.abs(x[1])
+
+
+# the sweep scenario (tests/test_sweep.py, tests/test_sweep_multiprocess.py)
+SWEEP_OPTS = jilqr.MPCOptions(goal_error=pendulum_goal, goal_tol=0.05, max_steps=80)
+SWEEP_X0 = jnp.zeros(2)
+SWEEP_GRID = dict(seeds=(0, 1, 2, 3), noise_stds=(0.0, 0.3), inits=("zero", "sine"), horizon=30)
+SWEEP_BATCH = 3  # 16 tasks: 6 batches, the last holding one task
+SWEEP_ARGS = {"system": "pendulum", "max_steps": 80}
+
+# the model-correction scenario (tests/test_correction.py, tests/test_correction_loop.py)
+CORRECTION_N = 30
+CORRECTION_OPTS = jilqr.MPCOptions(goal_error=pendulum_goal, goal_tol=0.05, max_steps=120)
+# The pendulum's model is not linear in the mass (u / (m l^2)): the first Gauss-Newton
+# steps, linearized at the nominal mass, undershoot, and the rest of the error decays as
+# fast as the excitation of the latest steps outweighs the (forgotten) older ones; a faster
+# forgetting than the default 0.99 makes that quicker (0.15 % left after 40 steps here).
+CORRECTION_PARAMS = jilqr.ParameterEstimator(names=("mass",), forgetting=0.95)
+CORRECTION_IDENT = jilqr.ParameterEstimator(names=("mass",), forgetting=0.95, identify_steps=6,
+                                            probe_amplitude=0.8, probe_period=8)
+
+
+def correction_run_fixed(correction, *, steps=40, plant=None, plant_params=None, key=0, noise=0.0,
+                         dtype=jnp.float64, bounds=None, params=None):
+    """`jilqr.mpc.run_fixed` of the correction scenario with estimator `correction`."""
+    p = pendulum_params(dtype) if params is None else params
+    return jilqr.mpc.run_fixed(PENDULUM, jnp.zeros(2, dtype), jnp.zeros((CORRECTION_N, 1), dtype), p,
+                               steps=steps, key=jax.random.PRNGKey(key), noise_std=noise,
+                               options=CORRECTION_OPTS.replace(correction=correction), plant=plant,
+                               plant_params=plant_params, bounds=bounds)

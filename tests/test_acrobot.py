@@ -205,6 +205,15 @@ def test_cosh_input_cost_is_tassas():
     c = jax.vmap(lambda v: jilqr.costs.cosh_input(v[None], 1.0))(u)
     assert float(c[200]) == 0.0
     assert int(jnp.argmin(c)) == 200
+    # away from 0, against the closed form evaluated by numpy, for two widths alpha
+    for alpha in (1.0, 0.3):
+        for v in (-2.0, -0.7, 0.05, 1.3):
+            ref = alpha**2 * (np.cosh(v / alpha) - 1.0)
+            np.testing.assert_allclose(float(jilqr.costs.cosh_input(jnp.asarray([v]), alpha)), ref, rtol=1e-13)
+    # summed over the inputs of a vector u
+    u2 = jnp.asarray([0.4, -1.1])
+    np.testing.assert_allclose(float(jilqr.costs.cosh_input(u2, 0.5)),
+                               sum(0.25 * (np.cosh(v / 0.5) - 1.0) for v in (0.4, -1.1)), rtol=1e-13)
 
 
 def test_problem_selector():

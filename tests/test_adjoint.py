@@ -155,7 +155,6 @@ def test_lq_gradient_and_tangent_match_dense_kkt_derivative(seed):
     np.testing.assert_allclose(tangent_x0.cost, jnp.dot(lam_0, dx0), rtol=1e-8, atol=1e-10)
 
 
-@pytest.mark.slow  # long (compile-bound); run by make test-all
 def test_vmap_of_grad_and_grad_of_vmap():
     n, m, N = LQ_SHAPE
     _, p, _, WX, WU = lq_case(2)
@@ -230,7 +229,6 @@ def pend_loss(x0, U0, p, W, adjoint=jilqr.ImplicitAdjoint(), options=PEND_OPTS):
     return jnp.sum(W[0] * sol.X) + jnp.sum(W[1] * sol.U) + sol.cost, sol
 
 
-@pytest.mark.slow  # long (compile-bound); run by make test-all
 def test_implicit_and_unrolled_agree_on_pendulum(pendulum):
     p, x0, U0, W = pendulum
     (_, sol), g_imp = jax.value_and_grad(pend_loss, argnums=(0, 2), has_aux=True)(x0, U0, p, W)

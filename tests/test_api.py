@@ -305,7 +305,6 @@ def test_parts_are_the_solver_pieces():
     assert bool(ls.found) and float(ls.cost) < float(cost) and float(c1) < float(cost)
 
 
-@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_solve_from_equals_solve_and_the_mpc_step():
     p = pendulum_params()
     U0 = jnp.zeros((N, 1))
@@ -384,6 +383,14 @@ def test_compile_batch_equals_run_batch():
     assert isinstance(b, jilqr.SeedStats) and b.steps.shape == (2,)
     for f in jilqr.SeedStats._fields:
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    # both against each task's own unbatched closed loop, reduced by seed_stats
+    for t in range(2):
+        one = jilqr.mpc.run(PENDULUM, jnp.zeros(2), U_table[t], p, key=jax.random.PRNGKey(t),
+                            noise_std=[0.0, 0.2][t], options=opts)
+        single = jilqr.seed_stats(one)
+        for f in jilqr.SeedStats._fields:
+            np.testing.assert_allclose(np.asarray(getattr(b, f))[t], np.asarray(getattr(single, f)), rtol=1e-12,
+                                       err_msg=f)
 
 
 class _Terminal(io.StringIO):

@@ -125,9 +125,15 @@ def test_infinite_bounds_equal_unbounded():
 # ----------------------------------------------------------------------------- LQ against a dense box QP
 
 
-@settings(max_examples=8, deadline=None)
-@given(st.integers(0, 10_000), st.sampled_from([(2, 1), (3, 2)]))
-def test_lq_with_bounds_matches_dense_box_qp(seed, nm):
+# Bound widths relative to the free optimum's median |u|: 0 (every input pinned at 0), half
+# (about half the components cut), exactly 1 (the median component's free optimum lies
+# exactly on its bound: a degenerate active set), and infinity (no bound active).
+WIDTHS = (0.0, 0.5, 1.0, np.inf)
+
+
+@settings(max_examples=10)
+@given(st.integers(0, 10_000), st.sampled_from([(2, 1), (3, 2)]), st.sampled_from(WIDTHS))
+def test_lq_with_bounds_matches_dense_box_qp(seed, nm, relative_width):
     n, m = nm
     N = 8
     rng = np.random.default_rng(seed)
@@ -135,19 +141,24 @@ def test_lq_with_bounds_matches_dense_box_qp(seed, nm):
     x0 = 2 * rng.normal(size=n)
     Hess, grad, *_ = lq_single_shooting(p, x0, N)
     u_free = np.linalg.solve(Hess, -grad)
-    # limits that cut the unconstrained optimum in about half of the components
-    width = np.median(np.abs(u_free))
+    width = relative_width * np.abs(u_free)[np.argsort(np.abs(u_free))[len(u_free) // 2]]
     lo = np.full(N * m, -width)
     hi = np.full(N * m, width)
-    ref = dense_box_qp(Hess, grad, lo, hi)
+    if width == 0:
+        ref = np.zeros(N * m)  # every input pinned (BVLS needs lower < upper)
+    elif np.isinf(width):
+        ref = u_free
+    else:
+        ref = dense_box_qp(Hess, grad, lo, hi)
     pj = jax.tree.map(jnp.asarray, p)
     sol = jilqr.solve(LQ, jnp.asarray(x0), jnp.zeros((N, m)), pj, TIGHT, bounds=(-width, width))
     assert int(sol.status) == 0, jilqr.Status.name_of(sol.status)
     np.testing.assert_allclose(np.asarray(sol.U).ravel(), ref, atol=1e-8)
-    assert np.sum(np.isclose(np.abs(ref), width)) >= 1
+    assert np.all(np.abs(np.asarray(sol.U)) <= width)
+    if 0 < relative_width < 1:
+        assert np.sum(np.isclose(np.abs(ref), width)) >= 1  # some bound is active
 
 
-@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_lq_bounded_gradient_matches_dense_kkt():
     """d U*/d x0 with the active set held fixed: from the dense QP, u_F = -H_FF^-1 (g_F + H_FA u_A)."""
     rng = np.random.default_rng(3)
@@ -261,7 +272,10 @@ def test_float32_bounded_solve_matches_float64(pendulum_bounded):
     assert sol32.U.dtype == jnp.float32
     assert int(sol32.status) == 0
     assert np.all(np.abs(np.asarray(sol32.U)) <= U_MAX)
-    np.testing.assert_allclose(float(sol32.cost), float(sol64.cost), rtol=1e-4)
+    # Measured: cost relative difference 1.2e-7 (about 1 eps32), max |U32 - U64| 3.6e-3 (the
+    # float32 solve stops at its own tolerance on a flat cost near the saturated arcs).
+    # Tolerances 80x and 14x those.
+    np.testing.assert_allclose(float(sol32.cost), float(sol64.cost), rtol=1e-5)
     np.testing.assert_allclose(np.asarray(sol32.U), np.asarray(sol64.U), atol=5e-2)
 
 
@@ -337,8 +351,14 @@ def test_initial_guess_outside_bounds_is_projected():
     sol = jilqr.solve(PENDULUM, jnp.zeros(2), U0, p, jilqr.Options(max_iterations=1), bounds=(-1.0, 1.0))
     assert np.all(np.abs(np.asarray(sol.U)) <= 1.0)
     X1, _ = jilqr.rollout(PENDULUM, jnp.zeros(2), jnp.clip(U0, -1, 1), p)
-    # with one (possibly rejected) iteration the trajectory starts from the projected guess
-    assert float(sol.history.cost[0]) <= float(jilqr.trajectory_cost(PENDULUM, X1, jnp.clip(U0, -1, 1), p)) + 1e-12
+    projected = float(jilqr.trajectory_cost(PENDULUM, X1, jnp.clip(U0, -1, 1), p))
+    unprojected = float(jilqr.rollout(PENDULUM, jnp.zeros(2), U0, p)[1])
+    # The cost the iteration started from (J_old = J_new + actual reduction when accepted,
+    # J_new = J_old when rejected) is the projected guess's, not the guess's own.
+    h = sol.history
+    start = float(h.cost[0]) + (float(h.actual_reduction[0]) if bool(h.accepted[0]) else 0.0)
+    np.testing.assert_allclose(start, projected, rtol=1e-12)
+    assert abs(unprojected - projected) > 1e-3 * projected  # the projection matters here
 
 
 # ----------------------------------------------------------------------------- exact Hessian (DDP)
@@ -381,14 +401,8 @@ def test_exact_hessian_backward_pass_at_a_stationary_point():
     assert np.max(np.abs(np.asarray(gn.K) - np.asarray(fac.K))) > 1e-4
 
 
-@pytest.mark.slow  # long (compile-bound); run by make test-all
-def test_exact_hessian_converges_to_the_same_solution():
-    p = pendulum_params()
-    N = 30
-    a = jilqr.solve(PENDULUM, jnp.zeros(2), jnp.zeros((N, 1)), p, TIGHT.replace(max_iterations=300))
-    b = jilqr.solve(PENDULUM, jnp.zeros(2), jnp.zeros((N, 1)), p, TIGHT.replace(max_iterations=300, hessian="exact"))
-    assert int(a.status) == 0 and int(b.status) == 0
-    np.testing.assert_allclose(float(a.cost), float(b.cost), rtol=1e-9)
+# Exact-Hessian convergence on a nonlinear problem: against Newton's method on jax.hessian of
+# the single-shooting cost, and its quadratic rate (tests/test_references.py).
 
 
 def test_unrolled_adjoint_with_bounds_and_several_inputs_is_not_supported():
@@ -396,7 +410,6 @@ def test_unrolled_adjoint_with_bounds_and_several_inputs_is_not_supported():
         jilqr.solve(TWO, jnp.zeros(4), jnp.zeros((5, 2)), None, bounds=(-1.0, 1.0), adjoint=jilqr.UnrolledAdjoint())
 
 
-@pytest.mark.slow  # long (compile-bound); run by make test-all
 def test_unrolled_adjoint_with_bounds_m1_matches_implicit():
     p = pendulum_params()
     N = 20

@@ -134,7 +134,8 @@ def test_defaults_keep_the_paper_scenario():
 def test_no_acrobot_names_in_the_command_line_code():
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     for f in ("jilqr/cli.py", "jilqr/_sweep_cli.py"):
-        lines = [line for line in open(os.path.join(root, f)) if "acrobot" in line.lower()]
+        with open(os.path.join(root, f)) as fh:
+            lines = [line for line in fh if "acrobot" in line.lower()]
         assert lines == (['DEFAULT_SYSTEM = "acrobot"\n'] if f == "jilqr/cli.py" else []), (f, lines)
 
 

@@ -196,7 +196,6 @@ def test_lq_inequality_matches_active_set_certificate(tight):
     assert np.all(lam[~active] == 0)
 
 
-@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
 def test_infeasible_status_not_nan_and_vmapped_batch():
     opts = jilqr.Options(max_iterations=30, constraints=jilqr.ALOptions(max_outer_iterations=25))
     ps = [lq_params("equality"), lq_params("infeasible"), lq_params("inequality")]
@@ -309,7 +308,15 @@ def test_trajax_schedule_option(pm_solution):
     pen = np.asarray(sol.constraints.penalties.inequality)
     assert np.all(pen == pen.ravel()[0])  # one penalty for all
     assert int(sol.constraints.outer_iterations) <= 5
-    assert np.all(np.isfinite(np.asarray(sol.U)))
+    # against the default schedule's solution (itself checked against SLSQP above). Measured:
+    # the trajax schedule stops after 5 outer iterations at violation 2.8e-6, with a cost
+    # 3.1e-6 (relative) below the feasible optimum and inputs within 0.14 of it.
+    ref = pm_solution
+    assert float(sol.constraints.violation) < 1e-2  # trajax's constraints_threshold
+    np.testing.assert_allclose(float(sol.cost), float(ref.cost), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(sol.U), np.asarray(ref.U), atol=1.0)
+    # and the default schedule beats it on feasibility (measured 3.7e-7 against 2.8e-6)
+    assert float(ref.constraints.violation) < float(sol.constraints.violation)
 
 
 def test_float32(pm_solution):
@@ -318,6 +325,9 @@ def test_float32(pm_solution):
     sol = jilqr.solve(PM, jnp.zeros(4, jnp.float32), jnp.zeros((N_PM, 2), jnp.float32), p32, opts)
     assert sol.U.dtype == jnp.float32 and sol.constraints.violation.dtype == jnp.float32
     assert np.all(np.isfinite(np.asarray(sol.U)))
+    # Measured: violation 9.3e-5 (ALOptions tol 1e-4), cost relative difference 1.1e-4 from
+    # the float64 optimum (the float32 inputs differ by up to 3.0 on the obstacle arc: the
+    # cost is flat along it). Tolerances 11x and 90x those.
     assert float(sol.constraints.violation) <= 1e-3
     np.testing.assert_allclose(float(sol.cost), float(pm_solution.cost), rtol=1e-2)
 
@@ -442,4 +452,12 @@ def test_sweep_accepts_constrained_problem():
     res = jilqr.sweep(PM, X0_PM, PM_PARAMS, seeds=(0, 1), noise_stds=(0.0, 0.01), inits=("zero",), horizon=N_PM,
                       m=2, options=opts, batch=4)
     assert np.all(np.asarray(res.stats.steps) == 3)
-    assert np.all(np.isfinite(np.asarray(res.stats.final_error)) | np.isnan(np.asarray(res.stats.final_error)))
+    assert np.all(np.isnan(np.asarray(res.stats.final_error)))  # no goal test: NaN, as documented
+    # each task equals its own closed loop, run alone (the sweep's batching changes nothing)
+    for k, noise in enumerate((0.0, 0.01)):
+        for j, seed in enumerate((0, 1)):
+            one = jilqr.mpc.run(PM, X0_PM, U0_PM, PM_PARAMS, key=jax.random.PRNGKey(seed), noise_std=noise,
+                                options=opts)
+            peak = float(jnp.max(jnp.abs(one.log.u[:3])))
+            np.testing.assert_allclose(float(res.stats.max_abs_u[k, 0, j]), peak, rtol=1e-12)
+            assert int(res.stats.first_iterations[k, 0, j]) == int(one.first_iterations)

@@ -12,21 +12,14 @@ import jilqr.systems
 from jilqr import _correction
 from jilqr._correction import CorrectionStatus
 
-from helpers import PENDULUM, pendulum_params
+from helpers import (CORRECTION_IDENT, CORRECTION_N, CORRECTION_OPTS, CORRECTION_PARAMS, PENDULUM,
+                     correction_run_fixed, pendulum_params)
 
-N = 30
-
-
-def pendulum_goal(x, params):
-    return jnp.abs(jilqr.costs.wrap(x[0] - jnp.pi)) + 0.1 * jnp.abs(x[1])
-
-
-OPTS = jilqr.MPCOptions(goal_error=pendulum_goal, goal_tol=0.05, max_steps=120)
-# The pendulum's model is not linear in the mass (u / (m l^2)): the first Gauss-Newton
-# steps, linearized at the nominal mass, undershoot, and the rest of the error decays as
-# fast as the excitation of the latest steps outweighs the (forgotten) older ones; a faster
-# forgetting than the default 0.99 makes that quicker (0.15 % left after 40 steps here).
-PARAMS = jilqr.ParameterEstimator(names=("mass",), forgetting=0.95)
+N = CORRECTION_N
+OPTS = CORRECTION_OPTS
+PARAMS = CORRECTION_PARAMS
+IDENT = CORRECTION_IDENT
+_fixed = correction_run_fixed
 DIST = jilqr.DisturbanceEstimator(gain=0.2)
 C = np.array([0.01, -0.03])  # the plant's constant disturbance
 
@@ -34,14 +27,6 @@ C = np.array([0.01, -0.03])  # the plant's constant disturbance
 def pushed(x, u, p):
     """The pendulum plus a known constant disturbance C on both states."""
     return PENDULUM.dynamics(x, u, p) + jnp.asarray(C, x.dtype)
-
-
-def _fixed(correction, *, steps=40, plant=None, plant_params=None, key=0, noise=0.0, dtype=jnp.float64,
-           bounds=None, params=None):
-    p = pendulum_params(dtype) if params is None else params
-    return jilqr.mpc.run_fixed(PENDULUM, jnp.zeros(2, dtype), jnp.zeros((N, 1), dtype), p, steps=steps,
-                               key=jax.random.PRNGKey(key), noise_std=noise, options=OPTS.replace(correction=correction),
-                               plant=plant, plant_params=plant_params, bounds=bounds)
 
 
 def test_options_and_errors():
@@ -84,8 +69,8 @@ def test_disturbance_converges_to_a_known_constant():
     k = 40
     r = _fixed(DIST, steps=k, plant=pushed)
     cs = r.state.correction
+    # (1 - gain)^k = 0.8^40 = 1.3e-4: the estimate is also within 0.1 % of C itself
     np.testing.assert_allclose(cs.disturbance, C * (1 - 0.8**k), rtol=1e-9, atol=1e-14)
-    assert abs(0.8**k) < 1e-3  # so the estimate is within 0.1 % of C
     np.testing.assert_allclose(cs.disturbance, C, rtol=1e-3)
     assert int(cs.status) == 0 and bool(cs.active) and int(cs.updates) == k
     # only the chosen components
@@ -265,5 +250,3 @@ def test_disturbed_problem_keeps_costs_constraints_and_is_cached():
     np.testing.assert_allclose(a.inequality(x, u, 12, dp), u - 3.0)
 
 
-IDENT = jilqr.ParameterEstimator(names=("mass",), forgetting=0.95, identify_steps=6, probe_amplitude=0.8,
-                                 probe_period=8)

@@ -10,8 +10,9 @@ import pytest
 import jilqr
 from jilqr import _correction
 
-from helpers import PENDULUM, pendulum_params
-from test_correction import IDENT, N, OPTS, PARAMS, _fixed
+from helpers import (CORRECTION_IDENT as IDENT, CORRECTION_N as N, CORRECTION_OPTS as OPTS,
+                     CORRECTION_PARAMS as PARAMS, PENDULUM, pendulum_params)
+from helpers import correction_run_fixed as _fixed
 
 
 def _plan_with_huge_gains(gain=1e8):

@@ -152,50 +152,9 @@ def test_plant_function_different_from_the_model():
     assert float(jnp.max(jnp.abs(r.log.x[20] - plain.log.x[20]))) > 1e-2
 
 
-# The paper's scenario, measured (docs/reproduction.md, float64): the noiseless swing-up
-# from the zero guess reaches the goal after 1026 MPC steps; with noise 0.2 the three seeds
-# below take 1021, 1031, 1017 steps (the report's five seeds: 1032 to 1089). The loop stops
-# itself at 1500 = N + 500 steps, so every step count is checked strictly below that cap.
+# The paper-length scenarios (the noiseless swing-up, its shift warm start) are regression
+# pins of our own reproduction: tests/test_regression.py. The noisy seeds stay here (slow).
 MAX_STEPS = 1500
-NOISELESS_STEPS = 1026
-
-
-@pytest.fixture(scope="module")
-def noiseless_swingup():
-    return jilqr.mpc.run(acrobot.problem(), X0, jnp.zeros((1000, 1)), P, options=OPTS)
-
-
-def test_paper_scenario_reaches_goal(noiseless_swingup):
-    r = noiseless_swingup
-    steps = int(r.steps)
-    it = np.asarray(r.log.iterations[:steps])
-    print(f"noiseless swing-up: {steps} steps, first solve {int(r.first_iterations)} iterations")
-    assert OPTS.steps_for(1000) == MAX_STEPS
-    assert bool(r.reached)
-    assert steps < MAX_STEPS
-    assert abs(steps - NOISELESS_STEPS) <= 10
-    assert float(r.final_error) < OPTS.goal_tol
-    # the loop stopped at the first state within goal_tol
-    errors = np.asarray(jax.vmap(acrobot.position_error)(r.log.x[:steps + 1]))
-    assert errors[steps] < OPTS.goal_tol and np.all(errors[:steps] >= OPTS.goal_tol)
-    assert 45 <= int(r.first_iterations) <= 65
-    assert np.mean(it[1:] <= 3) > 0.95  # "mostly 1 to 3 when warm"
-    assert float(np.nanmax(np.asarray(r.log.mu[:steps]))) == 0.0  # mu never increases (section 3.2)
-
-
-def test_shift_warm_start_noiseless(noiseless_swingup):
-    """Without noise the shifted plan is dynamically consistent and the feedback rollout of it
-    reproduces it: the literal shift and the feedback warm start give the same warm solves,
-    hence the same iterations at every step and the same closed loop (measured: states equal
-    to 9e-14)."""
-    a = noiseless_swingup
-    r = jilqr.mpc.run(acrobot.problem(), X0, jnp.zeros((1000, 1)), P, options=OPTS.replace(warm_start="shift"))
-    assert bool(r.reached)
-    steps = int(a.steps)
-    assert int(r.steps) == steps
-    np.testing.assert_array_equal(r.log.iterations[1:steps], a.log.iterations[1:steps])
-    np.testing.assert_allclose(r.log.x[:steps + 1], a.log.x[:steps + 1], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(r.log.cost[1:steps], a.log.cost[1:steps], rtol=1e-10)
 
 
 @pytest.mark.slow  # a long scenario; seeds at noise 0.2 are also covered by the sweep tests

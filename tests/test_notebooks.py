@@ -1,8 +1,9 @@
 """Every notebook under notebooks/ runs (in quick mode), and the README's example runs as written.
 
-The notebooks are executed through nbclient in a temporary copy, with ``JILQR_QUICK=1``
-in the kernel's environment; the committed files are never rewritten. A cell that raises
-fails the test (nbclient raises ``CellExecutionError``).
+The notebooks are read into memory and executed through nbclient on one shared kernel (each
+from a fresh namespace and its own temporary working directory), with ``JILQR_QUICK=1`` in
+the kernel's environment; the committed files are never rewritten. A cell that raises fails
+the test (nbclient raises ``CellExecutionError``).
 """
 
 from __future__ import annotations
@@ -10,9 +11,6 @@ from __future__ import annotations
 import os
 import pathlib
 import re
-import shutil
-import subprocess
-import sys
 
 import pytest
 
@@ -22,7 +20,7 @@ nbclient = pytest.importorskip("nbclient")
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 NOTEBOOK_DIR = ROOT / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
-# Notebooks that issue 7 requires, committed with their outputs.
+# Notebooks committed with their outputs (the paper's figures, the custom-system guide).
 REQUIRED = ("paper_reproduction.ipynb", "custom_system.ipynb")
 MAX_COMMITTED_BYTES = 3 * 1024 * 1024
 
@@ -34,18 +32,42 @@ def _kernel_env() -> dict:
     return env
 
 
+@pytest.fixture(scope="module")
+def kernel():
+    """One kernel for every notebook of this file (and the README's example): JAX is imported
+    once and each program compiles once, instead of once per notebook in a fresh process.
+    Each notebook starts with ``%reset -f`` and its own working directory, so it sees none of
+    the previous one's names or files (the imported modules stay loaded, as they would in a
+    user's session)."""
+    jupyter_client = pytest.importorskip("jupyter_client")
+    km = jupyter_client.KernelManager(kernel_name="python3")
+    km.start_kernel(env=_kernel_env())
+    try:
+        yield km
+    finally:
+        km.shutdown_kernel(now=True)
+
+
+def _fresh_start(workdir) -> "nbformat.NotebookNode":
+    return nbformat.v4.new_code_cell(f"%reset -f\nimport os\nos.chdir({str(workdir)!r})\n"
+                                     "import matplotlib.pyplot as _plt\n_plt.close('all')\ndel _plt, os")
+
+
+def _execute(km, nb, workdir):
+    """Run `nb` on the shared kernel `km` from a fresh namespace in `workdir`; returns nb."""
+    nb.cells.insert(0, _fresh_start(workdir))
+    client = nbclient.NotebookClient(nb, timeout=600, km=km)
+    try:
+        client.execute()
+    finally:
+        if client.kc is not None:  # the client's sockets (the kernel, shared, stays up)
+            client.kc.stop_channels()
+    return nb
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_runs_in_quick_mode(path, tmp_path):
-    work = tmp_path / path.name
-    shutil.copy(path, work)
-    nb = nbformat.read(work, as_version=4)
-    client = nbclient.NotebookClient(
-        nb,
-        timeout=600,
-        kernel_name="python3",
-        resources={"metadata": {"path": str(tmp_path)}},  # the kernel's working directory
-    )
-    client.execute(env=_kernel_env())
+def test_notebook_runs_in_quick_mode(path, tmp_path, kernel):
+    nb = _execute(kernel, nbformat.read(path, as_version=4), tmp_path)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors, errors
 
@@ -74,16 +96,14 @@ def readme_example() -> str:
     return match.group(1)
 
 
-def test_readme_example_runs_as_written(tmp_path):
-    script = tmp_path / "readme_example.py"
-    script.write_text(readme_example())
-    env = dict(os.environ, MPLBACKEND="Agg")
-    env.pop("JILQR_QUICK", None)
-    proc = subprocess.run(
-        [sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    lines = proc.stdout.split("\n")
-    # What the README's comments say it prints.
-    assert lines[0].startswith("converged 55 23.497"), proc.stdout
-    assert lines[1].split()[0] == "True", proc.stdout
+def test_readme_example_runs_as_written(tmp_path, kernel):
+    """The README's example, as one cell on the shared kernel (its quick-mode variable is not
+    read by the example: it is plain library code)."""
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(readme_example())])
+    nb = _execute(kernel, nb, tmp_path)
+    out = "".join(o.get("text", "") for o in nb.cells[1].get("outputs", []) if o.output_type == "stream")
+    lines = out.split("\n")
+    # What the README's comments say it prints: a regression pin of our own reproduction
+    # (docs/reproduction.md: 55 iterations, cost 23.497), not independent evidence.
+    assert lines[0].startswith("converged 55 23.497"), out
+    assert lines[1].split()[0] == "True", out

@@ -17,17 +17,22 @@ from helpers import (LQ, PENDULUM, UNICYCLE, lq_kkt_solution, pendulum_params, r
 ONE_STEP = jilqr.Options(max_iterations=1)
 
 
-@settings(max_examples=12, deadline=None)
-@given(
-    n=st.integers(1, 4),
-    m=st.integers(1, 3),
-    N=st.integers(1, 6),
-    seed=st.integers(0, 2**31 - 1),
-)
-@pytest.mark.slow  # compile-bound (> 100 s on a loaded 2-core machine); make test-all runs it
-def test_lq_one_iteration_reaches_kkt_optimum(n, m, N, seed):
+# Shapes from a small fixed set, so that hypothesis draws data, not compilations: the
+# degenerate N = 1 with scalar state and input, and a general one.
+LQ_SHAPES = ((1, 1, 1), (3, 2, 5))  # (n, m, N)
+
+
+@settings(max_examples=12)
+@given(shape=st.sampled_from(LQ_SHAPES), seed=st.integers(0, 2**31 - 1), log_cond_R=st.sampled_from([0.0, 3.0, 6.0]))
+def test_lq_one_iteration_reaches_kkt_optimum(shape, seed, log_cond_R):
+    """One iteration from any start reaches the dense KKT optimum, also with an ill-conditioned
+    R (one eigenvalue raised by 10**log_cond_R: adding a PSD term keeps the cost convex)."""
+    n, m, N = shape
     rng = np.random.default_rng(seed)
     p = random_lq(rng, n, m)
+    v = rng.normal(size=m)
+    v /= np.linalg.norm(v)
+    p["R"] = p["R"] + (10.0**log_cond_R - 1.0) * np.linalg.norm(p["R"], 2) * np.outer(v, v)
     x0 = rng.normal(size=n)
     U0 = 3.0 * rng.normal(size=(N, m))
     X_star, U_star, cost_star = lq_kkt_solution(p, x0, N)

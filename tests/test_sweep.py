@@ -15,25 +15,18 @@ import pytest
 import jilqr
 from jilqr import _sweep, _sweep_cli
 
-from helpers import PENDULUM, pendulum_params
+from helpers import (PENDULUM, SWEEP_ARGS, SWEEP_BATCH, SWEEP_GRID, SWEEP_OPTS, SWEEP_X0, pendulum_goal,
+                     pendulum_params)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 
 
 def pendulum_error(x):
-    return jnp.abs(jilqr.costs.wrap(x[0] - jnp.pi)) + 0.1 * jnp.abs(x[1])
+    return pendulum_goal(x, None)
 
 
-def pendulum_goal(x, params):
-    return pendulum_error(x)
-
-
-OPTS = jilqr.MPCOptions(goal_error=pendulum_goal, goal_tol=0.05, max_steps=80)
-X0 = jnp.zeros(2)
-GRID = dict(seeds=(0, 1, 2, 3), noise_stds=(0.0, 0.3), inits=("zero", "sine"), horizon=30)
-BATCH = 3  # 16 tasks: 6 batches, the last holding one task
-ARGS = {"system": "pendulum", "max_steps": 80}
+OPTS, X0, GRID, BATCH, ARGS = SWEEP_OPTS, SWEEP_X0, SWEEP_GRID, SWEEP_BATCH, SWEEP_ARGS
 
 SHARDED_SCRIPT = textwrap.dedent(f"""
     import sys
@@ -41,7 +34,8 @@ SHARDED_SCRIPT = textwrap.dedent(f"""
     import jax
     jax.config.update("jax_enable_x64", True)
     import numpy as np
-    from test_sweep import GRID, BATCH, OPTS, X0, PENDULUM, pendulum_params
+    from helpers import SWEEP_GRID as GRID, SWEEP_BATCH as BATCH, SWEEP_OPTS as OPTS, SWEEP_X0 as X0
+    from helpers import PENDULUM, pendulum_params
     from jilqr import _sweep
     assert len(jax.devices()) == 2 and _sweep._mesh(None) is not None, jax.devices()
     r = _sweep.sweep(PENDULUM, X0, pendulum_params(), options=OPTS, batch=BATCH, **GRID)
@@ -159,9 +153,10 @@ def test_mismatched_arguments_raise(reference, tmp_path):
     with pytest.raises(_sweep_cli.SweepDirError, match="options.goal_tol: stored 0.05, given 0.06"):
         _sweep_cli.sweep_to_dir(ref_dir, ARGS, PENDULUM, X0, pendulum_params(), options=OPTS.replace(goal_tol=0.06),
                                 batch=BATCH, progress=False, **GRID)
+    with open(os.path.join(ref_dir, "manifest.json")) as fh:
+        stored_args = json.load(fh)["args"]
     with pytest.raises(_sweep_cli.SweepDirError, match="max_steps: stored 80, given 90"):
-        _sweep_cli.open_dir(ref_dir, json.load(open(os.path.join(ref_dir, "manifest.json")))["args"]
-                            | {"max_steps": 90})
+        _sweep_cli.open_dir(ref_dir, stored_args | {"max_steps": 90})
     # the command line: a clear error and exit status 2, before any computation
     from jilqr import cli
 

@@ -12,7 +12,11 @@ import pytest
 
 from jilqr import _sweep
 
-from test_sweep import BATCH, GRID, HERE, OPTS, PENDULUM, ROOT, X0, pendulum_params
+from helpers import PENDULUM, SWEEP_BATCH as BATCH, SWEEP_GRID as GRID, SWEEP_OPTS as OPTS, SWEEP_X0 as X0
+from helpers import pendulum_params
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 
 SCRIPT = textwrap.dedent(f"""
     import sys
@@ -23,7 +27,8 @@ SCRIPT = textwrap.dedent(f"""
     process_id, port, out, stop = int(sys.argv[1]), sys.argv[2], sys.argv[3], int(sys.argv[4])
     jax.distributed.initialize(coordinator_address="localhost:" + port, num_processes=2, process_id=process_id)
     import numpy as np
-    from test_sweep import ARGS, BATCH, GRID, OPTS, PENDULUM, X0, pendulum_params
+    from helpers import SWEEP_ARGS as ARGS, SWEEP_BATCH as BATCH, SWEEP_GRID as GRID, SWEEP_OPTS as OPTS
+    from helpers import SWEEP_X0 as X0, PENDULUM, pendulum_params
     from jilqr import _sweep_cli
     assert jax.device_count() == 2 and jax.local_device_count() == 1
 

@@ -141,4 +141,6 @@ def test_float32_time_varying():
     sol = jilqr.solve(TRACK, jnp.asarray([0.3, -0.2], jnp.float32), jnp.zeros((N, m), jnp.float32),
                       params(jnp.float32), jilqr.Options(max_iterations=20), t0=3)
     assert sol.U.dtype == jnp.float32
-    np.testing.assert_allclose(np.asarray(sol.U), exact_tracking(np.array([0.3, -0.2]), 3), atol=1e-3)
+    # Measured: max |U32 - U_exact| 2.4e-6 with |U| up to 14.7 (about 1.4 eps32 relative).
+    # Tolerance 40x that.
+    np.testing.assert_allclose(np.asarray(sol.U), exact_tracking(np.array([0.3, -0.2]), 3), atol=1e-4)
