@@ -6,6 +6,7 @@ that do not apply, and the plots for every system."""
 
 import json
 import os
+import re
 
 import jax.numpy as jnp
 import numpy as np
@@ -203,3 +204,22 @@ def test_acrobot_snapshots_is_a_thin_wrapper():
     ax = fig.axes[0]
     assert ax.get_ylim()[0] < -2.4  # hanging links of 2 + 0.5 m
     plt.close(fig)
+
+
+def test_swingup_flags_u_max_animate_chunk_as_a_run(tmp_path, capsys):
+    """--u-max limits the applied inputs (recomputed from the saved run: the JSON's peak |u|),
+    --animate writes a GIF, --chunk sets the progress updates (one after every 2 steps here;
+    the progress bar logs a plain line per update into a non-terminal stream)."""
+    js, out = tmp_path / "run.json", tmp_path / "figs"
+    rc = cli.main(["swingup", "--system", "pendulum", "--horizon", "20", "--max-steps", "5", "--u-max", "0.3",
+                   "--animate", "--chunk", "2", "--json", str(js), "--out", str(out)])
+    summary = json.loads(js.read_text())
+    assert rc == (0 if summary["reached"] else 1)
+    assert summary["u_max"] == 0.3
+    assert summary["max_abs_u"] <= 0.3 + 1e-12
+    assert summary["max_abs_u"] >= 0.3 - 1e-9  # a swing-up from rest saturates the limit
+    with open(out / "swingup.gif", "rb") as f:
+        assert f.read(6) in (b"GIF87a", b"GIF89a")
+    err = capsys.readouterr().err
+    done = [int(m) for m in re.findall(r"\] (\d+)/5 ", err)]
+    assert done == [0, 2, 4, 5], err
