@@ -125,7 +125,8 @@ def violation(problem, x0, U, params):
 def run(quick: bool = False, repeat: int = 3):
     rows = []
     schedules = {"adaptive": jilqr.ALOptions(), "adaptive, inner_tol 1e-2": jilqr.ALOptions(inner_tol=1e-2),
-                 "adaptive, inner_tol 1e-3": jilqr.ALOptions(inner_tol=1e-3), "trajax": jilqr.ALOptions.trajax()}
+                 "adaptive, inner_tol 1e-3": jilqr.ALOptions(inner_tol=1e-3), "lean": jilqr.ALOptions.lean(),
+                 "trajax": jilqr.ALOptions.trajax()}
     for name, problem, x0, U0, params in cases(quick):
         for label, al in schedules.items():
             opts = jilqr.Options(tol=1e-8, max_iterations=200, constraints=al)

@@ -143,7 +143,13 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
     if loose:
         mu0 = jnp.asarray(options.mu_init if mu is None else mu, dtype)
         sol0 = sol0._replace(mu=mu0)
-    tol0 = jnp.maximum(jnp.asarray(al.inner_tol, dtype), final_tol) if loose else None
+    by_penalty = loose and al.inner_tol_rule == "penalty"
+    if not loose:
+        tol0 = None
+    elif by_penalty:  # the first inner solve converges fully (ALOptions.inner_tol_rule)
+        tol0 = final_tol
+    else:
+        tol0 = jnp.maximum(jnp.asarray(al.inner_tol, dtype), final_tol)
     init = _Carry(sol0, lam0, rho0, viol0, max_violation(viol0), jnp.asarray(0, jnp.int32),
                   jnp.asarray(0, jnp.int32), jnp.array(False) if active is None else ~active, tol0)
 
@@ -176,7 +182,11 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
         if loose:  # done only after a solve at the final tolerance; then tighten
             assert c.tol is not None
             ok = ok & (c.tol <= final_tol)
-            tol = jnp.clip(violation / al.inner_tol_decrease, final_tol, al.inner_tol)
+            if by_penalty:  # what the penalties still charge for the infeasibility
+                owed = sum(jnp.sum(r * v * v) for r, v in zip(jax.tree.leaves(rho), jax.tree.leaves(viol), strict=True))
+                tol = jnp.clip(owed, final_tol, al.inner_tol)
+            else:
+                tol = jnp.clip(violation / al.inner_tol_decrease, final_tol, al.inner_tol)
             tol = jnp.where(violation <= al.tol, final_tol, tol)
         done = ok | bad | (outer >= al.max_outer_iterations)
         # Keep the multipliers of a non-finite start as they were.

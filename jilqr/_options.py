@@ -80,12 +80,22 @@ class ALOptions:
             acrobot, 1.3-1.8 times fewer, short of the 2 times that would make it the
             default.
         inner_tol_decrease: The factor between the violation and the next inner
-            tolerance (10).
+            tolerance (10; ``inner_tol_rule="violation"`` only).
+        inner_tol_rule: How a loose inner tolerance is chosen (with `inner_tol` set).
+            ``"violation"`` (default): the rule above. ``"penalty"``: the first inner
+            solve converges to `Options.tol` (a loose first solve sent the unicycle of
+            benchmarks/bench_constraints.py to another minimum); each later one gets
+            ``sum_j rho_j v_j^2`` over every constraint j and stage, with the new
+            penalties rho and the violations v of the current iterate, clipped to
+            [`Options.tol`, `inner_tol`]: an inner solve stops once its progress is below
+            the cost that the penalties still charge for the infeasibility. See
+            `ALOptions.lean()`.
 
     Raises:
         ValueError: An unknown `schedule`, `max_outer_iterations` < 1, `penalty_init` <= 0,
             `penalty_growth` < 1, `penalty_max` < `penalty_init`, `shrink` outside (0, 1] or
-            `tol` <= 0, `inner_tol` <= 0 or `inner_tol_decrease` < 1.
+            `tol` <= 0, `inner_tol` <= 0, `inner_tol_decrease` < 1 or an unknown
+            `inner_tol_rule`.
     """
 
     tol: float = 1e-6
@@ -98,8 +108,11 @@ class ALOptions:
     schedule: str = "adaptive"
     inner_tol: float | None = None
     inner_tol_decrease: float = 10.0
+    inner_tol_rule: str = "violation"
 
     def __post_init__(self):
+        if self.inner_tol_rule not in ("violation", "penalty"):
+            raise ValueError(f"inner_tol_rule must be 'violation' or 'penalty', got {self.inner_tol_rule!r}")
         if self.inner_tol is not None and not self.inner_tol > 0:
             raise ValueError(f"inner_tol must be None or > 0, got {self.inner_tol}")
         if not self.inner_tol_decrease >= 1:
@@ -144,6 +157,24 @@ class ALOptions:
             The `ALOptions` of that schedule.
         """
         return dataclasses.replace(cls(schedule="trajax", max_outer_iterations=5), **changes)
+
+    @classmethod
+    def lean(cls, **changes) -> "ALOptions":
+        """Fewer inner iterations: loose inner solves by the ``"penalty"`` rule (up to
+        ``inner_tol=1e-2``) and a steeper penalty schedule (``penalty_growth=100``,
+        ``shrink=0.1``); the same violation tolerance.
+
+        Measured (benchmarks/bench_constraints.py, docs/constraints.md): see the table
+        there; the default schedule stays the reference.
+
+        Args:
+            **changes: Fields to change from that preset.
+
+        Returns:
+            The `ALOptions` of that preset.
+        """
+        return dataclasses.replace(cls(inner_tol=1e-2, inner_tol_rule="penalty", penalty_growth=100.0, shrink=0.1),
+                                   **changes)
 
 
 # ----------------------------------------------------------------------------- constraint values

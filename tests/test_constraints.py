@@ -338,6 +338,25 @@ def test_loose_inner_tolerances(pm_solution):
         jilqr.ALOptions(inner_tol=0.0)
 
 
+def test_lean_preset(pm_solution):
+    """`ALOptions.lean()` (the "penalty" inner-tolerance rule, steeper penalties): the same
+    feasible optimum as the default schedule (checked against SLSQP above) in fewer inner
+    iterations."""
+    opts = jilqr.Options(tol=1e-10, max_iterations=100, constraints=jilqr.ALOptions.lean())
+    sol = jilqr.solve(PM, X0_PM, U0_PM, PM_PARAMS, opts)
+    ref = pm_solution
+    assert sol.status == jilqr.Status.CONVERGED, sol.message
+    assert float(sol.constraints.violation) <= 1e-6
+    # measured: cost 1.1e-6 (relative) above the reference, inputs within 0.16 of it, 111
+    # inner iterations against 211 (8 outer iterations)
+    np.testing.assert_allclose(float(sol.cost), float(ref.cost), rtol=1e-5)
+    assert float(sol.cost) >= float(ref.cost) - 1e-9  # not below the feasible optimum
+    np.testing.assert_allclose(np.asarray(sol.U), np.asarray(ref.U), atol=0.25)
+    assert int(sol.constraints.inner_iterations) < 0.75 * int(ref.constraints.inner_iterations)
+    with pytest.raises(ValueError, match="inner_tol_rule"):
+        jilqr.ALOptions(inner_tol=1e-2, inner_tol_rule="dual")
+
+
 def test_float32(pm_solution):
     p32 = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), PM_PARAMS)
     opts = jilqr.Options(tol=1e-5, max_iterations=100, constraints=jilqr.ALOptions(tol=1e-4))
@@ -467,11 +486,13 @@ def test_acrobot_swingup_exact_upright():
 
 @pytest.mark.slow
 def test_sweep_accepts_constrained_problem():
-    opts = jilqr.mpc.MPCOptions(solver=jilqr.Options(tol=1e-6, max_iterations=30), max_steps=3)
+    # a sweep needs a goal test (it refuses MPCOptions without one); 3 steps do not reach it
+    opts = jilqr.mpc.MPCOptions(solver=jilqr.Options(tol=1e-6, max_iterations=30), max_steps=3,
+                                goal_error=lambda x, p: jnp.linalg.norm(x - p["goal"]), goal_tol=1e-3)
     res = jilqr.sweep.run(PM, X0_PM, PM_PARAMS, seeds=(0, 1), noise_stds=(0.0, 0.01), inits=("zero",),
                           horizon=N_PM, m=2, options=opts, batch=4)
     assert np.all(np.asarray(res.stats.steps) == 3)
-    assert np.all(np.isnan(np.asarray(res.stats.final_error)))  # no goal test: NaN, as documented
+    assert np.all(np.asarray(res.stats.final_error) > 1e-3)  # not reached in 3 steps
     # each task equals its own closed loop, run alone (the sweep's batching changes nothing)
     for k, noise in enumerate((0.0, 0.01)):
         for j, seed in enumerate((0, 1)):
