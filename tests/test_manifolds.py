@@ -18,6 +18,8 @@ from helpers import ATTITUDE_W as W  # params: the weight of the running attitud
 from helpers import ATTITUDE_X0 as X0
 from helpers import attitude_final_cost as final_cost
 from helpers import attitude_running_cost as running_cost
+from helpers import backward_pass as jit_backward_pass
+from helpers import derivatives as jit_derivatives
 from helpers import loop_rollout_cost
 from helpers import rigid_body as body_dynamics  # inertia (1, 2, 3), dt 0.1
 
@@ -100,7 +102,7 @@ def test_retraction_derivative_is_exact_at_zero():
     np.testing.assert_allclose(Jd @ (0.5 * G(q)), np.eye(3), atol=1e-14)
     # the rigid body from rest with zero torque can still turn: d q' / d u is not zero
     x = jnp.asarray(X0)
-    B = jilqr.parts.derivatives(BODY, jnp.stack([x, body_dynamics(x, jnp.zeros(3), W)]), jnp.zeros((1, 3)), W).f_u
+    B = jit_derivatives(BODY, jnp.stack([x, body_dynamics(x, jnp.zeros(3), W)]), jnp.zeros((1, 3)), W).f_u
     assert np.linalg.matrix_rank(np.asarray(B[0][:3])) == 3
 
 
@@ -129,7 +131,7 @@ def test_product_and_mujoco_layouts():
 
 def test_tangent_jacobians_against_finite_differences(solved):
     X, U = solved.X, solved.U
-    d = jilqr.parts.derivatives(BODY, X, U, W)
+    d = jit_derivatives(BODY, X, U, W)
     i, h = 7, 1e-6
     x, u = np.asarray(X[i]), np.asarray(U[i])
 
@@ -158,9 +160,9 @@ def test_exact_hessian_and_parallel_backward_pass(solved):
     exact = jilqr.solve(BODY, X0, jnp.zeros((N, 3)), W, OPTS.replace(hessian="exact"))
     assert exact.status_name == "converged"
     np.testing.assert_allclose(np.asarray(exact.U), np.asarray(solved.U), atol=1e-5)
-    d = jilqr.parts.derivatives(BODY, solved.X, solved.U, W)
-    seq = jilqr.parts.backward_pass(d, 0.0)
-    par = jilqr.parts.backward_pass(d, 0.0, method="parallel")
+    d = jit_derivatives(BODY, solved.X, solved.U, W)
+    seq = jit_backward_pass(d, 0.0)
+    par = jit_backward_pass(d, 0.0, method="parallel")
     np.testing.assert_allclose(np.asarray(par.K), np.asarray(seq.K), rtol=1e-8, atol=1e-10)
 
 

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import derivatives as jit_derivatives
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -93,7 +94,7 @@ def test_jacobian_at_rest_turns_the_body(model):
     prob = model.problem(lambda x, u, p: jnp.sum(u * u), lambda x, p: 0.0)
     x0 = model.state(jnp.asarray([0.0, 0, 1, 1, 0, 0, 0, 0]), jnp.zeros(7))
     X = jnp.stack([x0, model.step(x0, jnp.zeros(1))])
-    d = jilqr.parts.derivatives(prob, X, jnp.zeros((1, 1)), None)
+    d = jit_derivatives(prob, X, jnp.zeros((1, 1)), None)
     # tangent: [position 3, rotation 3, hinge 1, velocities 7]; rotation rows vs angular-rate columns
     block = np.asarray(d.f_z[0][3:6, 7 + 3:7 + 6])
     np.testing.assert_allclose(block, 0.01 * np.eye(3), atol=1e-12)

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import derivatives as jit_derivatives
 
 import jilqr
 from jilqr import cli
@@ -116,7 +117,7 @@ def test_tangent_jacobians_against_finite_differences():
     x = random_state(rng)
     u = rng.uniform(0, Q.F_MAX, size=4)
     X = jnp.stack([jnp.asarray(x), Q.dynamics(jnp.asarray(x), jnp.asarray(u), P)])
-    d = jilqr.parts.derivatives(S.problem(), X, jnp.asarray(u)[None], P)
+    d = jit_derivatives(S.problem(), X, jnp.asarray(u)[None], P)
     M = Q.STATE
 
     def local(dz):
