@@ -107,7 +107,10 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     )
     batched = options.batch_decisions and not fixed_iterations
 
-    def body(c: _Carry, params, bounds, t0) -> _Carry:
+    # `tol` is passed to the body, not closed over: under `vmap` a traced tolerance may be
+    # batched (the augmented Lagrangian's loose inner solves), and `update_if`'s batching
+    # rule rejects batched values closed over.
+    def body(c: _Carry, params, bounds, t0, tol) -> _Carry:
         # Derivatives are computed lazily, at the start of the iteration that needs them:
         # never twice for one trajectory, and never for the trajectory a solve returns.
         derivs = update_if(c.stale, lambda _, X, U, p, t0: derivatives(problem, X, U, p, t0), c.derivs,
@@ -198,10 +201,11 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         )
 
     if fixed_iterations:
-        c, _ = jax.lax.scan(lambda c, _: (jax.lax.cond(c.done, lambda c: c, lambda c: body(c, params, bounds, t0), c),
-                                          None), init, length=options.max_iterations)
+        c, _ = jax.lax.scan(lambda c, _: (jax.lax.cond(c.done, lambda c: c,
+                                                       lambda c: body(c, params, bounds, t0, tol), c), None),
+                            init, length=options.max_iterations)
     else:
-        c = jax.lax.while_loop(lambda c: ~c.done, lambda c: update_if(~c.done, body, c, params, bounds, t0,
+        c = jax.lax.while_loop(lambda c: ~c.done, lambda c: update_if(~c.done, body, c, params, bounds, t0, tol,
                                                                               batched=batched, unbatched_active=True),
                                init)
     return Solution(

@@ -164,8 +164,12 @@ class ALOptions:
         ``inner_tol=1e-2``) and a steeper penalty schedule (``penalty_growth=100``,
         ``shrink=0.1``); the same violation tolerance.
 
-        Measured (benchmarks/bench_constraints.py, docs/constraints.md): see the table
-        there; the default schedule stays the reference.
+        Measured (benchmarks/bench_constraints.py, docs/constraints.md): 1.8-2.6 times
+        fewer inner iterations on cold solves; the default schedule stays the reference.
+        Not for warm MPC: over 15 warm steps of the point mass it took 1736 inner
+        iterations against the default's 430 (the carried penalties are already large).
+        In float32 its steep penalties can end a solve at `Status.REGULARIZATION_LIMIT`
+        (the point mass from rest, `ALOptions.lean(tol=1e-4)`, `Options(tol=1e-5)`).
 
         Args:
             **changes: Fields to change from that preset.

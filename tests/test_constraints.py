@@ -334,6 +334,12 @@ def test_loose_inner_tolerances(pm_solution):
     assert float(sol.cost) >= float(ref.cost) - 1e-9  # not below the feasible optimum
     np.testing.assert_allclose(np.asarray(sol.U), np.asarray(ref.U), atol=0.25)
     assert int(sol.constraints.inner_iterations) < 0.75 * int(ref.constraints.inner_iterations)
+    # under vmap the loose tolerances are batched (they follow each member's violation);
+    # each member is its own solve (measured: U equal to 0.0)
+    starts = jnp.stack([jnp.asarray(X0_PM), jnp.asarray(X0_PM) + jnp.asarray([0.05, -0.05, 0.0, 0.0])])
+    batch = jax.vmap(lambda x0: jilqr.solve(PM, x0, U0_PM, PM_PARAMS, opts))(starts)
+    assert np.all(np.asarray(batch.status) == jilqr.Status.CONVERGED)
+    np.testing.assert_allclose(np.asarray(batch.U[0]), np.asarray(sol.U), rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="inner_tol"):
         jilqr.ALOptions(inner_tol=0.0)
 
