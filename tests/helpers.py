@@ -10,14 +10,14 @@ import numpy as np
 import jilqr
 from jilqr.manifolds import Euclidean, Product, UnitQuaternion, quaternion_exp, quaternion_product
 
-# ----------------------------------------------------------------------------- LQ problem
-
-
 # `jilqr.parts` functions are unjitted. Called eagerly, each primitive inside them
 # compiles a program of its own: 15 s for the rigid body's derivatives and 16 s for its
 # parallel backward pass, against 2 s and 7 s jitted (measured on the 2-core machine).
 derivatives = jax.jit(jilqr.parts.derivatives, static_argnums=0)
 backward_pass = jax.jit(jilqr.parts.backward_pass, static_argnames=("general", "qp", "unroll", "method"))
+
+
+# ----------------------------------------------------------------------------- LQ problem
 
 
 def lq_dynamics(x, u, p):

@@ -319,21 +319,27 @@ def test_trajax_schedule_option(pm_solution):
     assert float(ref.constraints.violation) < float(sol.constraints.violation)
 
 
-def test_loose_inner_tolerances(pm_solution):
-    """`ALOptions(inner_tol=...)`: loose early inner solves, the same feasible optimum (the
-    default schedule's, checked against SLSQP above) in fewer inner iterations."""
-    opts = jilqr.Options(tol=1e-10, max_iterations=100, constraints=jilqr.ALOptions(inner_tol=1e-2))
+def _same_optimum_in_fewer_inner_iterations(opts, ref):
+    """Solve the point mass with `opts`: converged, feasible, the reference's optimum (the
+    default schedule's, checked against SLSQP above) in under 3/4 of its inner iterations."""
     sol = jilqr.solve(PM, X0_PM, U0_PM, PM_PARAMS, opts)
-    ref = pm_solution
     assert sol.status == jilqr.Status.CONVERGED, sol.message
     assert float(sol.constraints.violation) <= 1e-6
-    # measured: cost 9e-7 (relative) above the reference, inputs within 0.16 of it (the
-    # optimum is flat in U: the trajax schedule's inputs differ by 0.14 too), 105 inner
-    # iterations against 211
     np.testing.assert_allclose(float(sol.cost), float(ref.cost), rtol=1e-5)
     assert float(sol.cost) >= float(ref.cost) - 1e-9  # not below the feasible optimum
     np.testing.assert_allclose(np.asarray(sol.U), np.asarray(ref.U), atol=0.25)
     assert int(sol.constraints.inner_iterations) < 0.75 * int(ref.constraints.inner_iterations)
+    return sol
+
+
+def test_loose_inner_tolerances(pm_solution):
+    """`ALOptions(inner_tol=...)`: loose early inner solves, the same feasible optimum (the
+    default schedule's, checked against SLSQP above) in fewer inner iterations."""
+    opts = jilqr.Options(tol=1e-10, max_iterations=100, constraints=jilqr.ALOptions(inner_tol=1e-2))
+    # measured: cost 9e-7 (relative) above the reference, inputs within 0.16 of it (the
+    # optimum is flat in U: the trajax schedule's inputs differ by 0.14 too), 105 inner
+    # iterations against 211
+    sol = _same_optimum_in_fewer_inner_iterations(opts, pm_solution)
     # under vmap the loose tolerances are batched (they follow each member's violation);
     # each member is its own solve (measured: U equal to 0.0)
     starts = jnp.stack([jnp.asarray(X0_PM), jnp.asarray(X0_PM) + jnp.asarray([0.05, -0.05, 0.0, 0.0])])
@@ -349,16 +355,9 @@ def test_lean_preset(pm_solution):
     feasible optimum as the default schedule (checked against SLSQP above) in fewer inner
     iterations."""
     opts = jilqr.Options(tol=1e-10, max_iterations=100, constraints=jilqr.ALOptions.lean())
-    sol = jilqr.solve(PM, X0_PM, U0_PM, PM_PARAMS, opts)
-    ref = pm_solution
-    assert sol.status == jilqr.Status.CONVERGED, sol.message
-    assert float(sol.constraints.violation) <= 1e-6
     # measured: cost 1.1e-6 (relative) above the reference, inputs within 0.16 of it, 111
     # inner iterations against 211 (8 outer iterations)
-    np.testing.assert_allclose(float(sol.cost), float(ref.cost), rtol=1e-5)
-    assert float(sol.cost) >= float(ref.cost) - 1e-9  # not below the feasible optimum
-    np.testing.assert_allclose(np.asarray(sol.U), np.asarray(ref.U), atol=0.25)
-    assert int(sol.constraints.inner_iterations) < 0.75 * int(ref.constraints.inner_iterations)
+    _same_optimum_in_fewer_inner_iterations(opts, pm_solution)
     with pytest.raises(ValueError, match="inner_tol_rule"):
         jilqr.ALOptions(inner_tol=1e-2, inner_tol_rule="dual")
 
