@@ -20,7 +20,7 @@ time over the iterations it took. Where two candidates take different iteration 
 per-iteration times are still like for like (one derivative pass, one backward pass and one
 line search per iteration).
 
-Usage: ``python benchmarks/bench_mjx.py [--rounds R] [--systems cartpole,acrobot,quadrotor]
+Usage: ``python benchmarks/bench_mjx.py [--rounds R] [--systems cartpole,acrobot,quadrotor,step_floor,solver_floor]
 [--out benchmarks/results/mjx.json]``. With ``--systems`` a subset is measured and merged
 into an existing ``--out`` file (each section records its own load average).
 """
@@ -139,6 +139,57 @@ def step_floor_rows(rounds):
     return [{"candidate": k, "compile_s": compile_s[k], "us_per_call": 1e6 * rr.median[k] / B} for k in fns]
 
 
+def solver_floor_rows(rounds, R=50):
+    """The floor at the solver's own shapes (the cart-pole, N = 60): the parts of one iteration
+    (the derivative pass, one rollout, one backward pass) each repeated R times in one jitted
+    ``fori_loop`` (so no dispatch is counted; each repetition depends on the loop's carry, so
+    XLA cannot hoist it), against the hand-written model's whole iteration (its staged-search
+    solve time over its iterations). An MJX iteration does at least a derivative pass and a
+    rollout, so their sum bounds its ratio from below, whatever the solver does around them."""
+    from jilqr import mjx
+    from jilqr._backward_pass import backward_pass
+    from jilqr._derivatives import derivatives
+    from jilqr._problem import rollout
+    from jilqr.systems import cartpole as C
+
+    s = jilqr.systems.get("cartpole")
+    P = C.default_params(jnp.float64)
+    x0, U0 = s.initial_state(), s.initial_inputs(s.horizon, P)
+    m = mjx.load(mjx.CARTPOLE_XML, substeps=2)
+    costs = (lambda x, u, p: C.running_cost(x, u, P), lambda x, p: C.final_cost(x, P))
+    staged = jilqr.Options(max_iterations=300, line_search="staged")
+
+    def looped(part, *args):
+        def run(*args):
+            def body(_, c):
+                out = part(c, *args)
+                return c + 0.0 * sum(jnp.sum(v) for v in jax.tree_util.tree_leaves(out))
+            return jax.lax.fori_loop(0, R, body, jnp.zeros((), jnp.float64))
+        return jax.jit(run), args
+
+    fns = {}
+    for name, prob, p in (("hand-written", s.problem(), P), ("MJX autodiff", m.problem(*costs), None)):
+        X = jax.jit(lambda U, prob=prob, p=p: rollout(prob, x0, U, p)[0])(U0)
+        d = jax.jit(lambda X, U, prob=prob, p=p: derivatives(prob, X, U, p))(X, U0)
+        fns[(name, "iteration")] = (jax.jit(lambda U, prob=prob, p=p: jilqr.solve(prob, x0, U, p, staged)), (U0,))
+        fns[(name, "rollout")] = looped(lambda c, U, prob=prob, p=p: rollout(prob, x0, U + c * 1e-300, p), U0)
+        fns[(name, "derivative pass")] = looped(
+            lambda c, X, U, prob=prob, p=p: derivatives(prob, X + c * 1e-300, U, p), X, U0)
+        fns[(name, "backward pass")] = looped(lambda c, d: backward_pass(d, 1e-6 + c * 1e-300), d)
+    compiled = {k: f.lower(*a).compile() for k, (f, a) in fns.items()}
+    rr = _harness.round_robin({k: (lambda k=k: compiled[k](*fns[k][1])) for k in fns}, rounds=max(rounds, 5),
+                              warmup=1)
+    ms = {}
+    for k in fns:
+        per = int(rr.outputs[k].iterations) if k[1] == "iteration" else R
+        ms[k] = 1e3 * rr.median[k] / per
+    base = ms[("hand-written", "iteration")]
+    rows = [{"part": part, "hand_written_ms": ms[("hand-written", part)], "mjx_ms": ms[("MJX autodiff", part)],
+             "mjx_over_hand_written_iteration": ms[("MJX autodiff", part)] / base}
+            for part in ("derivative pass", "rollout", "backward pass", "iteration")]
+    return rows
+
+
 def quadrotor_rows(rounds):
     q3, q2 = jilqr.systems.get("quadrotor"), jilqr.systems.get("planar_quadrotor")
     N = q3.horizon
@@ -182,6 +233,18 @@ def report_section(result) -> str:
                   "| program | compile s | µs per stage |", "|---|---:|---:|"]
         lines += [f"| {r['candidate']} | {r['compile_s']:.1f} | {r['us_per_call']:.1f} |" for r in result["step_floor"]]
         lines.append("")
+    if "solver_floor" in result:
+        rows = result["solver_floor"]
+        low = sum(r["mjx_over_hand_written_iteration"] for r in rows if r["part"] in ("derivative pass", "rollout"))
+        lines += ["### The floor at the solver's shapes: the parts of one cart-pole iteration (N = 60)", "",
+                  "Each part repeated 50 times in one jitted `fori_loop`; \"iteration\" is a whole staged-search "
+                  "solve over its iterations. The last column divides by the hand-written model's whole iteration.", "",
+                  "| part | hand-written ms | MJX ms | MJX / hand-written iteration |", "|---|---:|---:|---:|"]
+        lines += [f"| {r['part']} | {r['hand_written_ms']:.4f} | {r['mjx_ms']:.4f} | "
+                  f"{r['mjx_over_hand_written_iteration']:.2f} |" for r in rows]
+        lines += ["", f"An MJX iteration does at least one derivative pass and one rollout: {low:.1f}x the whole "
+                  "hand-written iteration before the backward pass, the line search's bookkeeping or the "
+                  "convergence test.", ""]
     lines += ["Reading: the MJX cart-pole integrates with MuJoCo's Euler (two steps of 0.025 s), the hand-written one "
               "with RK4 (0.05 s), and the MJX acrobot with MuJoCo's semi-implicit Euler against the paper's explicit "
               "one, so their optima differ slightly; per iteration both do one derivative pass, one "
@@ -205,7 +268,7 @@ def plant_section(result) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--systems", default="cartpole,acrobot,quadrotor,step_floor")
+    ap.add_argument("--systems", default="cartpole,acrobot,quadrotor,step_floor,solver_floor")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     systems = a.systems.split(",")
@@ -216,11 +279,11 @@ def main(argv=None):
     for name in systems:
         if name == "quadrotor":
             out["quadrotor"], out["quadrotor_N"] = quadrotor_rows(a.rounds)
-        elif name in ("cartpole", "acrobot", "step_floor"):
-            out[name] = {"cartpole": cartpole_rows, "acrobot": acrobot_rows, "step_floor": step_floor_rows}[name](
-                a.rounds)
+        elif name in ("cartpole", "acrobot", "step_floor", "solver_floor"):
+            out[name] = {"cartpole": cartpole_rows, "acrobot": acrobot_rows, "step_floor": step_floor_rows,
+                         "solver_floor": solver_floor_rows}[name](a.rounds)
         else:
-            raise SystemExit(f"unknown system {name!r}: cartpole, acrobot, quadrotor or step_floor")
+            raise SystemExit(f"unknown system {name!r}: cartpole, acrobot, quadrotor, step_floor or solver_floor")
         load[name] = [float(v) for v in pathlib.Path("/proc/loadavg").read_text().split()[:3]]
     out.update({"machine": _harness.machine_info(), "command": "python benchmarks/bench_mjx.py"})
     out.setdefault("load_average_by_system", {}).update(load)
