@@ -327,6 +327,12 @@ def write_report(R, path):
 
         with open(shooting_json) as f:
             w(bench_shooting.report_section(json.load(f)))
+    unroll_json = RESULTS_DIR / "scan_unroll.json"
+    if unroll_json.exists():  # `python benchmarks/bench_scan_unroll.py --out benchmarks/results/scan_unroll.json`
+        import bench_scan_unroll
+
+        with open(unroll_json) as f:
+            w(bench_scan_unroll.report_section(json.load(f)))
     mjx_json = RESULTS_DIR / "mjx.json"
     if mjx_json.exists():  # `python benchmarks/bench_mjx.py --out benchmarks/results/mjx.json` (minutes)
         import bench_mjx
