@@ -147,10 +147,10 @@ def solver_floor_rows(rounds, R=50):
     solve time over its iterations). An MJX iteration does at least a derivative pass and a
     rollout, so their sum bounds its ratio from below, whatever the solver does around them."""
     from jilqr import mjx
-    from jilqr._backward_pass import backward_pass
-    from jilqr._derivatives import derivatives
-    from jilqr._problem import rollout
+    from jilqr.parts import backward_pass, derivatives
     from jilqr.systems import cartpole as C
+
+    rollout = jilqr.rollout
 
     s = jilqr.systems.get("cartpole")
     P = C.default_params(jnp.float64)

@@ -1,23 +1,29 @@
-"""The backward scan's unroll factor: compile time against time per solve, Gauss-Newton and
+"""The backward scan's unroll factor: compile time against run time, Gauss-Newton and
 ``Options(hessian="exact")``.
 
-The backward pass is one reverse `lax.scan` over the stages, unrolled by a factor (module
-constants `jilqr._backward_pass._UNROLL` for Gauss-Newton and `_UNROLL_SECOND_ORDER` with
-the exact term). Each candidate sets the constant, clears JAX's caches (so the solve is
-traced again) and compiles the same jitted solve; the compiled solves are then timed
-round-robin in one process (warm-up, interleaved rounds, `block_until_ready`). The report
-also says whether U is bit-identical to the first candidate's, and by how much it moved.
+1. **The backward pass alone** (`jilqr.parts.backward_pass(d, mu, unroll=u)`, with
+   ``second_order=(jilqr.parts.dynamics_curvature(...), jilqr.parts.curvature_points(...))``
+   for the exact one), jitted at each unroll factor, at the cold start's derivatives:
+   compile seconds, milliseconds per call (round-robin in one process: warm-up,
+   interleaved rounds, `block_until_ready`), and whether the gains are bit-identical to the
+   first factor's.
+2. **Whole solves against an older copy of the library** (``--old-package``, e.g. the commit
+   before a change of the unroll factors), the same jitted cold solves side by side:
+   compile seconds, milliseconds per solve, and how far U moved.
 
-Problems: the paper's acrobot (`Options.paper()`, N = 1000, flat) and the 3D quadrotor
-(`jilqr.systems` "quadrotor", a unit-quaternion state, its own horizon and options), cold.
+       git archive <commit> jilqr | tar -x -C /tmp/old && mv /tmp/old/jilqr /tmp/old/jilqr_old
+       PYTHONPATH=/tmp/old python benchmarks/bench_scan_unroll.py --old-package jilqr_old \\
+           --out benchmarks/results/scan_unroll.json
 
-Usage: ``python benchmarks/bench_scan_unroll.py [--rounds R] [--unrolls 8,1]
-[--out benchmarks/results/scan_unroll.json]``
+Problems: the paper's acrobot (`Options.paper()`, N = 1000, flat, one input) and the 3D
+quadrotor (`jilqr.systems` "quadrotor", a unit-quaternion state, four inputs, its own
+horizon), cold.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import pathlib
 import time
@@ -31,99 +37,141 @@ jax.config.update("jax_enable_x64", True)
 import _harness  # noqa: E402
 
 import jilqr  # noqa: E402
-import jilqr._backward_pass as _bp  # noqa: E402
 import jilqr.systems  # noqa: E402
 
+HESSIANS = ("gauss-newton", "exact")
 
-def _cases():
+
+def _cases(jl):
+    systems = importlib.import_module(jl.__name__ + ".systems")
     out = {}
-    for name, N, opts in (("acrobot", 1000, jilqr.Options.paper()), ("quadrotor", None, jilqr.Options())):
-        s = jilqr.systems.get(name)
+    for name, N, opts in (("acrobot", 1000, jl.Options.paper()), ("quadrotor", None, jl.Options())):
+        s = systems.get(name)
         N = s.horizon if N is None else N
         p = s.default_params()
         out[f"{name} N={N}"] = (s.problem(), s.initial_state(), s.initial_inputs(N, p), p, opts)
     return out
 
 
-def run(unrolls, rounds):
-    cases = _cases()
-    compiled, args, compile_s, sols = {}, {}, {}, {}
-    for hessian, const in (("gauss-newton", "_UNROLL"), ("exact", "_UNROLL_SECOND_ORDER")):
-        saved = getattr(_bp, const)
-        try:
+def _compile(fn, *args):
+    t = time.perf_counter()
+    c = jax.jit(fn).lower(*args).compile()
+    return c, time.perf_counter() - t
+
+
+def backward_rows(unrolls, rounds):
+    parts = jilqr.parts
+    compiled, args, compile_s = {}, {}, {}
+    for name, (prob, x0, U0, p, _) in _cases(jilqr).items():
+        X, _ = jilqr.rollout(prob, x0, U0, p)
+        d = jax.jit(lambda X, U, prob=prob, p=p: parts.derivatives(prob, X, U, p))(X, U0)
+        for hessian in HESSIANS:
             for u in unrolls:
-                setattr(_bp, const, u)
-                jax.clear_caches()
-                for name, (prob, x0, U0, p, opts) in cases.items():
-                    o = opts.replace(hessian=hessian)
-                    key = (name, hessian, u)
-                    fn = jax.jit(lambda x0, U0, p, prob=prob, o=o: jilqr.solve(prob, x0, U0, p, o))
-                    t = time.perf_counter()
-                    compiled[key] = fn.lower(x0, U0, p).compile()
-                    compile_s[key] = time.perf_counter() - t
-                    args[key] = (x0, U0, p)
-                    sols[key] = compiled[key](*args[key])
-                    print(f"  compiled {key}: {compile_s[key]:.1f} s", flush=True)
-        finally:
-            setattr(_bp, const, saved)
+                key = (name, hessian, u)
+                if hessian == "exact":
+                    def fn(d, X, U, prob=prob, p=p, u=u):
+                        term = parts.dynamics_curvature(prob, p, X.shape[-1])
+                        return parts.backward_pass(d, 1e-6, second_order=(term, parts.curvature_points(prob, X, U)),
+                                                   unroll=u)
+                    args[key] = (d, X, U0)
+                else:
+                    def fn(d, u=u):
+                        return parts.backward_pass(d, 1e-6, unroll=u)
+                    args[key] = (d,)
+                compiled[key], compile_s[key] = _compile(fn, *args[key])
+                print(f"  compiled backward pass {key}: {compile_s[key]:.1f} s", flush=True)
     rr = _harness.round_robin({k: (lambda k=k: compiled[k](*args[k])) for k in compiled}, rounds=rounds, warmup=1)
     rows = []
     for (name, hessian, u) in compiled:
-        first = (name, hessian, unrolls[0])
-        sol, ref = sols[(name, hessian, u)], sols[first]
-        rows.append({"problem": name, "hessian": hessian, "unroll": u, "iterations": int(sol.iterations),
-                     "status": sol.status_name, "cost": float(sol.cost), "compile_s": compile_s[(name, hessian, u)],
-                     "solve_ms": 1e3 * rr.median[(name, hessian, u)],
-                     "solve_ratio": rr.median[(name, hessian, u)] / rr.median[first],
-                     "compile_ratio": compile_s[(name, hessian, u)] / compile_s[first],
-                     "bit_identical_U": bool(np.array_equal(np.asarray(sol.U), np.asarray(ref.U))),
-                     "max_abs_dU": float(jnp.max(jnp.abs(sol.U - ref.U)))})
+        k, k0 = (name, hessian, u), (name, hessian, unrolls[0])
+        same = all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True) for a, b in
+                   zip(jax.tree.leaves(rr.outputs[k]), jax.tree.leaves(rr.outputs[k0]), strict=True))
+        rows.append({"problem": name, "hessian": hessian, "unroll": u, "compile_s": compile_s[k],
+                     "ms": 1e3 * rr.median[k], "compile_ratio": compile_s[k] / compile_s[k0],
+                     "ms_ratio": rr.median[k] / rr.median[k0], "bit_identical": same})
     return rows
 
 
-def table(rows, unroll0) -> str:
-    lines = [f"| problem | Hessian | unroll | iterations | cost | compile s | solve ms | compile / unroll {unroll0} "
-             f"| solve / unroll {unroll0} | U bit-identical (max abs dU) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
-    for r in rows:
-        lines.append(f"| {r['problem']} | {r['hessian']} | {r['unroll']} | {r['iterations']} | {r['cost']:.10g} | "
-                     f"{r['compile_s']:.1f} | {r['solve_ms']:.1f} | {r['compile_ratio']:.2f} | "
-                     f"{r['solve_ratio']:.3f} | {r['bit_identical_U']} ({r['max_abs_dU']:.1e}) |")
-    return "\n".join(lines)
+def solve_rows(old_package, rounds):
+    old = importlib.import_module(old_package)
+    importlib.import_module(old_package + ".systems")
+    compiled, args, compile_s = {}, {}, {}
+    for label, jl in (("old", old), ("new", jilqr)):
+        for name, (prob, x0, U0, p, opts) in _cases(jl).items():
+            for hessian in HESSIANS:
+                key = (name, hessian, label)
+                o = opts.replace(hessian=hessian)
+                compiled[key], compile_s[key] = _compile(
+                    lambda x0, U0, p, jl=jl, prob=prob, o=o: jl.solve(prob, x0, U0, p, o), x0, U0, p)
+                args[key] = (x0, U0, p)
+                print(f"  compiled solve {key}: {compile_s[key]:.1f} s", flush=True)
+    rr = _harness.round_robin({k: (lambda k=k: compiled[k](*args[k])) for k in compiled}, rounds=rounds, warmup=1)
+    rows = []
+    for (name, hessian, label) in compiled:
+        if label == "old":
+            continue
+        new, ref = rr.outputs[(name, hessian, "new")], rr.outputs[(name, hessian, "old")]
+        kn, ko = (name, hessian, "new"), (name, hessian, "old")
+        rows.append({"problem": name, "hessian": hessian, "iterations_old": int(ref.iterations),
+                     "iterations_new": int(new.iterations), "cost_old": float(ref.cost), "cost_new": float(new.cost),
+                     "compile_s_old": compile_s[ko], "compile_s_new": compile_s[kn],
+                     "ms_old": 1e3 * rr.median[ko], "ms_new": 1e3 * rr.median[kn],
+                     "bit_identical_U": bool(np.array_equal(np.asarray(new.U), np.asarray(ref.U))),
+                     "max_abs_dU": float(jnp.max(jnp.abs(new.U - ref.U)))})
+    return rows
 
 
 def report_section(result) -> str:
     """The section of RESULTS.md (`run_all.py` includes it from results/scan_unroll.json)."""
-    rows = result["rows"]
+    rows = result["backward"]
     u0 = rows[0]["unroll"]
-    return "\n".join([
-        "## The backward scan's unroll factor", "",
-        f"`{result['command']}` (writes `benchmarks/results/scan_unroll.json`), float64, the 2-core CPU (load "
-        f"average {', '.join(f'{v:.1f}' for v in result['load_average'])}). Each unroll factor compiles the same "
-        "jitted cold solve; the solves are timed round-robin in one process. Ratios are to unroll "
-        f"{u0}; \"bit-identical\" compares U with unroll {u0}'s.", "",
-        table(rows, u0), "",
-        "The library keeps the Gauss-Newton scan unrolled by 8, where it was: the quadrotor's U moves in "
-        "the last bits at 4 and at 1, and unroll 1 is slower on the paper's acrobot. The exact-Hessian "
-        "scan is unrolled by 1: its stage body holds a Hessian of the dynamics, and unrolled by 8 XLA "
-        "compiled it 2 to 3 times as long.", ""])
+    lines = ["## The backward scan's unroll factor", "",
+             f"`{result['command']}` (writes `benchmarks/results/scan_unroll.json`), float64, the 2-core CPU "
+             f"(load average {', '.join(f'{v:.1f}' for v in result['load_average'])}), round-robin in one process.",
+             "", f"**The backward pass alone**, jitted, at the cold start's derivatives (ratios to unroll {u0}; "
+             f"\"bit-identical\": the gains and expected reductions equal unroll {u0}'s):", "",
+             f"| problem | Hessian | unroll | compile s | ms per call | compile / unroll {u0} | "
+             f"time / unroll {u0} | bit-identical |", "|---|---|---:|---:|---:|---:|---:|---|"]
+    lines += [f"| {r['problem']} | {r['hessian']} | {r['unroll']} | {r['compile_s']:.1f} | {r['ms']:.3f} | "
+              f"{r['compile_ratio']:.2f} | {r['ms_ratio']:.3f} | {r['bit_identical']} |" for r in rows]
+    if result.get("solve"):
+        lines += ["", f"**Whole cold solves, this library against `{result['old_package']}`** (its previous "
+                  "commit, which unrolled both scans by 8):", "",
+                  "| problem | Hessian | iterations old / new | cost old / new | compile s old / new | "
+                  "ms per solve old / new | U bit-identical (max abs dU) |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['problem']} | {r['hessian']} | {r['iterations_old']} / {r['iterations_new']} | "
+                  f"{r['cost_old']:.10g} / {r['cost_new']:.10g} | "
+                  f"{r['compile_s_old']:.1f} / {r['compile_s_new']:.1f} | "
+                  f"{r['ms_old']:.1f} / {r['ms_new']:.1f} | {r['bit_identical_U']} ({r['max_abs_dU']:.1e}) |"
+                  for r in result["solve"]]
+    lines += ["", "The Gauss-Newton solves are the same program on both sides (the same unroll factor, U "
+              "bit-identical): their compile seconds show how much one compilation varies.", "",
+              "The library keeps the Gauss-Newton scan unrolled by 8 and the exact-Hessian scan unrolled by 1: "
+              "an exact stage body holds a Hessian of the dynamics, and XLA's compile time grew with every "
+              "unrolled copy of it.", ""]
+    return "\n".join(lines)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=9)
-    ap.add_argument("--unrolls", default="8,1")
+    ap.add_argument("--unrolls", default="8,4,1")
+    ap.add_argument("--old-package", default=None, help="an older copy of jilqr on PYTHONPATH, for whole solves")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     unrolls = [int(v) for v in a.unrolls.split(",")]
-    rows = run(unrolls, a.rounds)
-    load = [float(v) for v in pathlib.Path("/proc/loadavg").read_text().split()[:3]]
-    print(table(rows, unrolls[0]))
-    print("load average", load)
+    result = {"backward": backward_rows(unrolls, a.rounds)}
+    if a.old_package:
+        result["solve"] = solve_rows(a.old_package, a.rounds)
+        result["old_package"] = a.old_package
+    result["load_average"] = [float(v) for v in pathlib.Path("/proc/loadavg").read_text().split()[:3]]
+    cmd = "python benchmarks/bench_scan_unroll.py --unrolls " + a.unrolls
+    if a.old_package:
+        cmd = "PYTHONPATH=/tmp/old " + cmd + " --old-package " + a.old_package
+    result.update({"machine": _harness.machine_info(), "command": cmd})
+    print(report_section(result))
     if a.out:
-        pathlib.Path(a.out).write_text(json.dumps({"machine": _harness.machine_info(), "load_average": load,
-                                                   "command": "python benchmarks/bench_scan_unroll.py --unrolls "
-                                                              + a.unrolls, "rows": rows}, indent=1) + "\n")
+        pathlib.Path(a.out).write_text(json.dumps(result, indent=1) + "\n")
 
 
 if __name__ == "__main__":

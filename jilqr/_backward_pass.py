@@ -77,7 +77,7 @@ def backward_pass(d: Derivatives, mu, *, bounds=None, general: bool | None = Non
         unroll: The unroll factor of the backward `lax.scan`. ``None``: 8 for Gauss-Newton
             (faster per iteration on the paper's acrobot), 1 with `second_order`, whose
             stage body holds a Hessian of the dynamics: unrolled 8 times, XLA compiled
-            that solve 4 times as long (docs/design.md, "Compile time").
+            exact solves 2 to 3 times as long (docs/design.md, "Exact second order").
         method: ``"sequential"`` (one `lax.scan`) or ``"parallel"`` (associative scan over
             conditional value functions, `jilqr._parallel_riccati`): equal at mu = 0; for
             mu > 0 the parallel pass takes V from the unregularized problem and applies mu

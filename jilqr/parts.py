@@ -1,7 +1,7 @@
 """The building blocks of one iLQR iteration, for profiling and for writing variants.
 
 - `derivatives(problem, X, U, params) -> Derivatives`, and `dynamics_curvature` (the
-  second-order term of exact DDP);
+  second-order term of exact DDP) with `curvature_points` (its per-stage inputs);
 - `backward_pass(derivs, mu) -> BackwardPass` (gains K, k, expected reductions dV1, dV2
   and whether Q_uu was positive definite);
 - `forward_pass(problem, X, U, K, k, alpha, params) -> (X, U, cost)`, the rollout of eq. 8;
@@ -18,6 +18,7 @@ from ._backward_pass import backward_pass as backward_pass
 from ._boxqp import BoxQPResult as BoxQPResult
 from ._boxqp import box_qp as box_qp
 from ._derivatives import Derivatives as Derivatives
+from ._derivatives import curvature_points as curvature_points
 from ._derivatives import derivatives as derivatives
 from ._derivatives import dynamics_curvature as dynamics_curvature
 from ._line_search import LineSearchResult as LineSearchResult
