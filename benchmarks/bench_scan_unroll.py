@@ -15,9 +15,10 @@
        PYTHONPATH=/tmp/old python benchmarks/bench_scan_unroll.py --old-package jilqr_old \\
            --out benchmarks/results/scan_unroll.json
 
-Problems: the paper's acrobot (`Options.paper()`, N = 1000, flat, one input) and the 3D
-quadrotor (`jilqr.systems` "quadrotor", a unit-quaternion state, four inputs, its own
-horizon), cold.
+Problems, cold: the paper's acrobot (`Options.paper()`, N = 1000, flat, one input), the
+unicycle (flat, two inputs) and the 3D quadrotor (a unit-quaternion state, four inputs),
+the latter also within its thrust limits (`System.input_bounds`, the box-QP gains), each
+at its system's horizon.
 """
 
 from __future__ import annotations
@@ -43,13 +44,18 @@ HESSIANS = ("gauss-newton", "exact")
 
 
 def _cases(jl):
+    """{name: (problem, x0, U0, params, options, bounds)}, cold starts."""
     systems = importlib.import_module(jl.__name__ + ".systems")
     out = {}
-    for name, N, opts in (("acrobot", 1000, jl.Options.paper()), ("quadrotor", None, jl.Options())):
+    for name, N, opts, bounded in (("acrobot", 1000, jl.Options.paper(), False),
+                                   ("unicycle", None, jl.Options(), False),
+                                   ("quadrotor", None, jl.Options(), False), ("quadrotor", None, jl.Options(), True)):
         s = systems.get(name)
         N = s.horizon if N is None else N
         p = s.default_params()
-        out[f"{name} N={N}"] = (s.problem(), s.initial_state(), s.initial_inputs(N, p), p, opts)
+        U0 = s.initial_inputs(N, p)
+        label = f"{name} N={N} m={U0.shape[-1]}" + (", bounded" if bounded else "")
+        out[label] = (s.problem(), s.initial_state(), U0, p, opts, s.input_bounds if bounded else None)
     return out
 
 
@@ -62,9 +68,18 @@ def _compile(fn, *args):
 def backward_rows(unrolls, rounds):
     parts = jilqr.parts
     compiled, args, compile_s = {}, {}, {}
-    for name, (prob, x0, U0, p, _) in _cases(jilqr).items():
+    for name, (prob, x0, U0, p, _, bounds) in _cases(jilqr).items():
         X, _ = jilqr.rollout(prob, x0, U0, p)
         d = jax.jit(lambda X, U, prob=prob, p=p: parts.derivatives(prob, X, U, p))(X, U0)
+        if bounds is not None:  # the step's limits at U0
+            lo, hi = (jnp.broadcast_to(jnp.asarray(b, U0.dtype), U0.shape) - U0 for b in bounds)
+            for u in unrolls:
+                key = (name, "gauss-newton", u)
+                args[key] = (d, lo, hi)
+                compiled[key], compile_s[key] = _compile(
+                    lambda d, lo, hi, u=u: parts.backward_pass(d, 1e-6, bounds=(lo, hi), unroll=u), *args[key])
+                print(f"  compiled backward pass {key}: {compile_s[key]:.1f} s", flush=True)
+            continue
         for hessian in HESSIANS:
             for u in unrolls:
                 key = (name, hessian, u)
@@ -97,12 +112,13 @@ def solve_rows(old_package, rounds):
     importlib.import_module(old_package + ".systems")
     compiled, args, compile_s = {}, {}, {}
     for label, jl in (("old", old), ("new", jilqr)):
-        for name, (prob, x0, U0, p, opts) in _cases(jl).items():
-            for hessian in HESSIANS:
+        for name, (prob, x0, U0, p, opts, bounds) in _cases(jl).items():
+            for hessian in HESSIANS if bounds is None else HESSIANS[:1]:
                 key = (name, hessian, label)
                 o = opts.replace(hessian=hessian)
                 compiled[key], compile_s[key] = _compile(
-                    lambda x0, U0, p, jl=jl, prob=prob, o=o: jl.solve(prob, x0, U0, p, o), x0, U0, p)
+                    lambda x0, U0, p, jl=jl, prob=prob, o=o, b=bounds: jl.solve(prob, x0, U0, p, o, bounds=b),
+                    x0, U0, p)
                 args[key] = (x0, U0, p)
                 print(f"  compiled solve {key}: {compile_s[key]:.1f} s", flush=True)
     rr = _harness.round_robin({k: (lambda k=k: compiled[k](*args[k])) for k in compiled}, rounds=rounds, warmup=1)
@@ -135,8 +151,8 @@ def report_section(result) -> str:
     lines += [f"| {r['problem']} | {r['hessian']} | {r['unroll']} | {r['compile_s']:.1f} | {r['ms']:.3f} | "
               f"{r['compile_ratio']:.2f} | {r['ms_ratio']:.3f} | {r['bit_identical']} |" for r in rows]
     if result.get("solve"):
-        lines += ["", f"**Whole cold solves, this library against `{result['old_package']}`** (its previous "
-                  "commit, which unrolled both scans by 8):", "",
+        lines += ["", f"**Whole cold solves, this library against `{result['old_package']}`** (an earlier "
+                  "commit, which unrolled every backward scan by 8):", "",
                   "| problem | Hessian | iterations old / new | cost old / new | compile s old / new | "
                   "ms per solve old / new | U bit-identical (max abs dU) |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {r['problem']} | {r['hessian']} | {r['iterations_old']} / {r['iterations_new']} | "
@@ -144,11 +160,12 @@ def report_section(result) -> str:
                   f"{r['compile_s_old']:.1f} / {r['compile_s_new']:.1f} | "
                   f"{r['ms_old']:.1f} / {r['ms_new']:.1f} | {r['bit_identical_U']} ({r['max_abs_dU']:.1e}) |"
                   for r in result["solve"]]
-    lines += ["", "The Gauss-Newton solves are the same program on both sides (the same unroll factor, U "
-              "bit-identical): their compile seconds show how much one compilation varies.", "",
-              "The library keeps the Gauss-Newton scan unrolled by 8 and the exact-Hessian scan unrolled by 1: "
-              "an exact stage body holds a Hessian of the dynamics, and XLA's compile time grew with every "
-              "unrolled copy of it.", ""]
+    lines += ["", "The acrobot's Gauss-Newton solves are the same program on both sides (one input: unrolled by "
+              "8 on both): their compile seconds show how much one compilation varies.", "",
+              "The library unrolls the backward scan by 8 only for one input without the exact term "
+              "(docs/design.md, \"Exact second order\"), where the small closed-form body gains from it; a Cholesky, a "
+              "box QP or a Hessian of the dynamics per stage gains nothing, and XLA compiles every unrolled "
+              "copy.", ""]
     return "\n".join(lines)
 
 

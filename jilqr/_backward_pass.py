@@ -50,10 +50,6 @@ def gain_solver(m: int, bounded: bool, general: bool | None = None, qp: BoxQPOpt
     return ScalarGains() if scalar else CholeskyGains()
 
 
-_UNROLL = 8  # the backward scan's unroll factor, Gauss-Newton
-_UNROLL_SECOND_ORDER = 1  # and with the exact term (hessian="exact")
-
-
 def backward_pass(d: Derivatives, mu, *, bounds=None, general: bool | None = None,
                   second_order: tuple[Callable, object] | None = None,
                   qp: BoxQPOptions = BoxQPOptions(), unroll: int | None = None,
@@ -74,10 +70,9 @@ def backward_pass(d: Derivatives, mu, *, bounds=None, general: bool | None = Non
             added to the stage Hessian (DDP; `dynamics_curvature` and its
             `curvature_points`); ``None`` is Gauss-Newton.
         qp: The `jilqr.BoxQPOptions` of the box QP (bounds with m > 1).
-        unroll: The unroll factor of the backward `lax.scan`. ``None``: 8 for Gauss-Newton
-            (faster per iteration on the paper's acrobot), 1 with `second_order`, whose
-            stage body holds a Hessian of the dynamics: unrolled 8 times, XLA compiled
-            exact solves 2 to 3 times as long (docs/design.md, "Exact second order").
+        unroll: The unroll factor of the backward `lax.scan`. ``None``: 8 for one input
+            without `second_order`, else 1 (`jilqr._riccati.scan_unroll`: unrolling pays
+            only for the small m = 1 body, and XLA compiles every unrolled copy).
         method: ``"sequential"`` (one `lax.scan`) or ``"parallel"`` (associative scan over
             conditional value functions, `jilqr._parallel_riccati`): equal at mu = 0; for
             mu > 0 the parallel pass takes V from the unregularized problem and applies mu
@@ -121,8 +116,6 @@ def backward_pass(d: Derivatives, mu, *, bounds=None, general: bool | None = Non
         # Q_uu that is not PD), the sequential pass decides: same ok, same gains.
         return jax.lax.cond(r.ok, lambda: par, lambda: backward_pass(d, mu, general=general, unroll=unroll))
     fn, so_xs = (None, None) if second_order is None else second_order
-    if unroll is None:
-        unroll = _UNROLL if fn is None else _UNROLL_SECOND_ORDER
     s = backward_sweep(d.f_z, d.l_z, d.l_zz, d.lf_x, d.lf_xx, solver, G=G, mu=mu, solver_xs=bounds, c=gaps,
                        second_order=fn, second_order_xs=so_xs, unroll=unroll)
     return BackwardPass(K=s.K, k=s.k, dV1=s.dV1, dV2=s.dV2, ok=s.ok)

@@ -174,17 +174,33 @@ def stage(V_x, V_xx, F, L, H, G, mu, solver: GainSolver, solver_xs, solver_carry
     return V_x_new, V_xx_new, dV1, dV2, gains
 
 
+def scan_unroll(m: int, second_order: bool) -> int:
+    """The backward scan's unroll factor: 8 for one input without a second-order term, else 1.
+
+    Unrolling pays where the stage body is small: the m = 1 closed form, whose loop overhead
+    is comparable to its arithmetic (the paper's acrobot runs 10 % slower unrolled by 1). A
+    bigger body (a Cholesky or box QP for m > 1, a Hessian of the dynamics) gains nothing
+    from it, and XLA compiles every unrolled copy: unrolled by 1, m > 1 solves compile in
+    0.5-0.8 of the time and run in 0.75-0.95 of it, exact ones compile 2.7-3.5 times faster
+    (benchmarks/bench_scan_unroll.py, docs/design.md "Exact second order").
+    """
+    return 8 if m == 1 and not second_order else 1
+
+
 def backward_sweep(F, L, H, lf_x, lf_xx, solver: GainSolver, *, G=None, mu=0.0, solver_xs=None, c=None,
-          second_order: Callable | None = None, second_order_xs=None, unroll: int = 8) -> RiccatiResult:
+          second_order: Callable | None = None, second_order_xs=None, unroll: int | None = None) -> RiccatiResult:
     """The backward recursion over all N stages as one reverse `lax.scan`.
 
     `F` (N, n, n+m), `L` (N, n+m), `H` (N, n+m, n+m), `G` (N, m, n+m) or ``None`` (no
     regularization), `c` (N, n) or ``None``, `solver_xs` per-stage inputs of the solver
     (leading axis N). `second_order(V_x, xs_i)` returns the (n+m, n+m) term added to H at
-    stage i, with `second_order_xs` its per-stage inputs.
+    stage i, with `second_order_xs` its per-stage inputs. `unroll`: the scan's unroll
+    factor, ``None`` for `scan_unroll`'s.
     """
     n = F.shape[1]
     m = F.shape[2] - n
+    if unroll is None:
+        unroll = scan_unroll(m, second_order is not None)
     dtype = F.dtype
     mu = jnp.asarray(mu, dtype)
 
