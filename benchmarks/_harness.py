@@ -117,6 +117,14 @@ def round_robin(candidates: dict[str, Callable], *args, rounds: int | dict[str, 
 # ----------------------------------------------------------------------------- compile and time
 
 
+def compiled(fn, *args):
+    """``jax.jit(fn)`` lowered and compiled for `args`: ``(executable, seconds)``, the
+    seconds being those of tracing, lowering and compiling (no run)."""
+    t = time.perf_counter()
+    c = jax.jit(fn).lower(*args).compile()
+    return c, time.perf_counter() - t
+
+
 def compile_time(fn, *args):
     """Wall time of the first call (trace + compile + one run) and of a second call."""
     t = time.perf_counter()

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import time
 
 import jax
 import jax.numpy as jnp
@@ -44,10 +43,7 @@ import jilqr.systems  # noqa: E402
 
 
 def _compiled(problem, x0, U0, params, options):
-    fn = jax.jit(lambda x0, U0, p: jilqr.solve(problem, x0, U0, p, options))
-    t = time.perf_counter()
-    c = fn.lower(x0, U0, params).compile()
-    return c, time.perf_counter() - t
+    return _harness.compiled(lambda x0, U0, p: jilqr.solve(problem, x0, U0, p, options), x0, U0, params)
 
 
 def rows_for(cands, rounds):
@@ -131,9 +127,7 @@ def step_floor_rows(rounds):
            "hand-written Jacobian": jac(hw), "MJX Jacobian (jacfwd)": jac(m.step)}
     compiled, compile_s = {}, {}
     for k, f in fns.items():
-        t = time.perf_counter()
-        compiled[k] = jax.jit(jax.vmap(f)).lower(x, u).compile()
-        compile_s[k] = time.perf_counter() - t
+        compiled[k], compile_s[k] = _harness.compiled(jax.vmap(f), x, u)
         print(f"  compiled {k}: {compile_s[k]:.1f} s", flush=True)
     rr = _harness.round_robin({k: (lambda k=k: compiled[k](x, u)) for k in fns}, rounds=max(rounds, 5), warmup=1)
     return [{"candidate": k, "compile_s": compile_s[k], "us_per_call": 1e6 * rr.median[k] / B} for k in fns]

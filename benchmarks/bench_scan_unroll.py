@@ -27,7 +27,6 @@ import argparse
 import importlib
 import json
 import pathlib
-import time
 
 import jax
 import jax.numpy as jnp
@@ -59,41 +58,31 @@ def _cases(jl):
     return out
 
 
-def _compile(fn, *args):
-    t = time.perf_counter()
-    c = jax.jit(fn).lower(*args).compile()
-    return c, time.perf_counter() - t
+def _backward(prob, p, hessian, bounds, u):
+    """The backward pass at (d, X, U) through `jilqr.parts`, unrolled by u: Gauss-Newton or
+    exact, with the step's limits at U where `bounds` are given."""
+    parts = jilqr.parts
+
+    def fn(d, X, U):
+        so = None
+        if hessian == "exact":
+            so = (parts.dynamics_curvature(prob, p, X.shape[-1]), parts.curvature_points(prob, X, U))
+        db = None if bounds is None else tuple(jnp.broadcast_to(jnp.asarray(b, U.dtype), U.shape) - U for b in bounds)
+        return parts.backward_pass(d, 1e-6, bounds=db, second_order=so, unroll=u)
+
+    return fn
 
 
 def backward_rows(unrolls, rounds):
-    parts = jilqr.parts
     compiled, args, compile_s = {}, {}, {}
     for name, (prob, x0, U0, p, _, bounds) in _cases(jilqr).items():
         X, _ = jilqr.rollout(prob, x0, U0, p)
-        d = jax.jit(lambda X, U, prob=prob, p=p: parts.derivatives(prob, X, U, p))(X, U0)
-        if bounds is not None:  # the step's limits at U0
-            lo, hi = (jnp.broadcast_to(jnp.asarray(b, U0.dtype), U0.shape) - U0 for b in bounds)
-            for u in unrolls:
-                key = (name, "gauss-newton", u)
-                args[key] = (d, lo, hi)
-                compiled[key], compile_s[key] = _compile(
-                    lambda d, lo, hi, u=u: parts.backward_pass(d, 1e-6, bounds=(lo, hi), unroll=u), *args[key])
-                print(f"  compiled backward pass {key}: {compile_s[key]:.1f} s", flush=True)
-            continue
-        for hessian in HESSIANS:
+        d = jax.jit(lambda X, U, prob=prob, p=p: jilqr.parts.derivatives(prob, X, U, p))(X, U0)
+        for hessian in HESSIANS if bounds is None else HESSIANS[:1]:
             for u in unrolls:
                 key = (name, hessian, u)
-                if hessian == "exact":
-                    def fn(d, X, U, prob=prob, p=p, u=u):
-                        term = parts.dynamics_curvature(prob, p, X.shape[-1])
-                        return parts.backward_pass(d, 1e-6, second_order=(term, parts.curvature_points(prob, X, U)),
-                                                   unroll=u)
-                    args[key] = (d, X, U0)
-                else:
-                    def fn(d, u=u):
-                        return parts.backward_pass(d, 1e-6, unroll=u)
-                    args[key] = (d,)
-                compiled[key], compile_s[key] = _compile(fn, *args[key])
+                args[key] = (d, X, U0)
+                compiled[key], compile_s[key] = _harness.compiled(_backward(prob, p, hessian, bounds, u), *args[key])
                 print(f"  compiled backward pass {key}: {compile_s[key]:.1f} s", flush=True)
     rr = _harness.round_robin({k: (lambda k=k: compiled[k](*args[k])) for k in compiled}, rounds=rounds, warmup=1)
     rows = []
@@ -116,7 +105,7 @@ def solve_rows(old_package, rounds):
             for hessian in HESSIANS if bounds is None else HESSIANS[:1]:
                 key = (name, hessian, label)
                 o = opts.replace(hessian=hessian)
-                compiled[key], compile_s[key] = _compile(
+                compiled[key], compile_s[key] = _harness.compiled(
                     lambda x0, U0, p, jl=jl, prob=prob, o=o, b=bounds: jl.solve(prob, x0, U0, p, o, bounds=b),
                     x0, U0, p)
                 args[key] = (x0, U0, p)
