@@ -563,8 +563,10 @@ def test_cli_swingup_float32_reaches_the_goal(cli_float64, cli_float32):
     # still ends at the goal (its error measured 0.04045).
     assert step_err < 1e-5 and replay_err < 5e-3, (step_err, replay_err)
     # The same closed loop as in float64: measured equal step counts (44), goal errors
-    # 2.9e-8 apart; tolerance 1e-6 (35x)
+    # 2.9e-8 apart when first measured and 1.36e-6 apart on a later host (AMD EPYC with
+    # AVX-512: XLA compiles for the host's CPU features, so float32 rounding differs by
+    # host); tolerance 1e-4 (74x the larger)
     assert summary["mpc_steps"] == cli_float64[1]["mpc_steps"]
-    np.testing.assert_allclose(err, cli_float64[1]["final_error"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(err, cli_float64[1]["final_error"], rtol=0, atol=1e-4)
     # the summary's own (float32) error agrees with the one recomputed here: measured 1.3e-8
     np.testing.assert_allclose(summary["final_error"], err, rtol=0, atol=1e-6)
