@@ -125,7 +125,8 @@ def violation(problem, x0, U, params):
 def run(quick: bool = False, repeat: int = 3):
     rows = []
     schedules = {"adaptive": jilqr.ALOptions(), "adaptive, inner_tol 1e-2": jilqr.ALOptions(inner_tol=1e-2),
-                 "adaptive, inner_tol 1e-3": jilqr.ALOptions(inner_tol=1e-3), "lean": jilqr.ALOptions.lean(),
+                 "adaptive, inner_tol 1e-3": jilqr.ALOptions(inner_tol=1e-3),
+                 "adaptive, gauss-newton": jilqr.ALOptions(hessian="gauss-newton"), "lean": jilqr.ALOptions.lean(),
                  "trajax": jilqr.ALOptions.trajax()}
     for name, problem, x0, U0, params in cases(quick):
         for label, al in schedules.items():
@@ -148,15 +149,16 @@ def run(quick: bool = False, repeat: int = 3):
     return rows
 
 
-def mpc_warm(steps: int = 15):
+def mpc_warm(steps: int = 15, al: jilqr.ALOptions | None = None):
     """Inner iLQR iterations per MPC step of the point mass (obstacle, input limits, exact
     goal), multipliers and penalties carried and shifted between steps."""
     params = {"obstacle": jnp.array([1.0, 0.15]), "radius": jnp.asarray(0.4), "goal": jnp.array([2.0, 0.3, 0.0, 0.0])}
-    opts = jilqr.mpc.MPCOptions(solver=jilqr.Options(tol=1e-8, max_iterations=200), max_steps=steps)
+    solver = jilqr.Options(tol=1e-8, max_iterations=200, constraints=al or jilqr.ALOptions())
+    opts = jilqr.mpc.MPCOptions(solver=solver, max_steps=steps)
     res = jilqr.mpc.run(POINT_MASS, jnp.zeros(4), jnp.zeros((25, 2)), params, options=opts)
     it = np.asarray(res.log.iterations)[:steps]
     status = [jilqr.Status.name_of(s) for s in np.asarray(res.log.status)[:steps]]
-    out = {"steps": steps, "inner_iterations": it.tolist(), "cold": int(it[0]),
+    out = {"steps": steps, "inner_iterations": it.tolist(), "total": int(it.sum()), "cold": int(it[0]),
            "warm_median": float(np.median(it[1:])), "warm_max": int(it[1:].max()), "status": status}
     print(out, flush=True)
     return out
@@ -178,7 +180,7 @@ def main():
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     rows = run(args.quick)
-    mpc = mpc_warm()
+    mpc = {"adaptive": mpc_warm(), "lean": mpc_warm(al=jilqr.ALOptions.lean())}
     write_result(args.out, {"rows": rows, "mpc": mpc})
     print(table(rows))
 

@@ -23,7 +23,11 @@ converged, or at `max_outer_iterations` (status CONSTRAINT_VIOLATION if still in
 The augmented problem is a time-varying `Problem` whose params carry the user's params, the
 first stage index t0, the multipliers and the penalties (all traced), so `iterate` runs
 unchanged and nothing recompiles across outer iterations. It is built once per user problem
-(`augmented`, an `lru_cache`), so jit caches hit.
+and `ALOptions.hessian` (`augmented`, an `lru_cache`), so jit caches hit. With
+``hessian="gauss-newton"`` the constraints enter the penalty terms linearized about the
+point of expansion (`_linearized`): the inner solver's Hessian of each term is
+rho J^T J on its active rows, without the constraints' second derivatives (ALTRO's
+expansion); values and gradients, and so the inner and outer optima, are unchanged.
 
 Gradients (`ImplicitAdjoint`): `jilqr._kkt.constrained_tangent` differentiates the KKT conditions of
 the single-shooting problem in U with the active constraints (equalities, inequalities with
@@ -63,23 +67,39 @@ def _al_equality(h, lam, rho):
     return jnp.sum(lam * h + 0.5 * rho * h * h)
 
 
+def _linearized(fun, *z):
+    """fun(*z) with its first derivatives and no second ones: the first-order expansion of
+    `fun` about a stop-gradient copy of z, evaluated at z. The value and the gradient are
+    fun's; the Hessian of a function of it is the Gauss-Newton one (`ALOptions.hessian`)."""
+    z0 = tuple(jax.lax.stop_gradient(a) for a in z)
+    value, slope = jax.jvp(fun, z0, tuple(a - b for a, b in zip(z, z0, strict=True)))
+    return jax.tree.map(jnp.add, value, slope)
+
+
 @functools.lru_cache(maxsize=None)
-def augmented(problem: Problem) -> Problem:
+def augmented(problem: Problem, hessian: str = "full") -> Problem:
     """The augmented-Lagrangian inner problem of a constrained `problem`: time-varying, with
-    params `ALParams`. Cached: the same object for the same problem, so jit caches hit."""
+    params `ALParams`. Cached: the same object for the same problem and `hessian`, so jit
+    caches hit. ``hessian="gauss-newton"``: the constraints enter the penalty terms through
+    their first-order expansion (`_linearized`), so the terms' Hessian drops the
+    constraints' own second derivatives (ALTRO's expansion) and stays positive
+    semidefinite; values and gradients are unchanged."""
+
+    def constraints(values, *z):
+        return values(*z) if hessian == "full" else _linearized(values, *z)
 
     def dynamics(x, u, t, P: ALParams):
         return problem.f(x, u, t, P.params)
 
     def running_cost(x, u, t, P: ALParams):
         i = t - P.t0
-        g, h = stage_values(problem, x, u, t, P.params)
+        g, h = constraints(lambda x, u: stage_values(problem, x, u, t, P.params), x, u)
         return (problem.l(x, u, t, P.params)
                 + _phr_inequality(g, P.lam.inequality[i], P.rho.inequality[i])
                 + _al_equality(h, P.lam.equality[i], P.rho.equality[i]))
 
     def final_cost(x, t, P: ALParams):
-        g, h = final_values(problem, x, t, P.params)
+        g, h = constraints(lambda x: final_values(problem, x, t, P.params), x)
         return (problem.lf(x, t, P.params)
                 + _phr_inequality(g, P.lam.final_inequality, P.rho.final_inequality)
                 + _al_equality(h, P.lam.final_equality, P.rho.final_equality))
@@ -119,7 +139,7 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
     al: ALOptions = options.constraints
     dtype = X.dtype
     t0 = jnp.asarray(t0, jnp.int32)
-    aug = augmented(problem)
+    aug = augmented(problem, al.hessian)
     zeros, _ = initial_multipliers(problem, X, U, params, t0)
     lam0 = zeros if multipliers is None else jax.tree.map(lambda a: jnp.asarray(a, dtype), multipliers)
     rho0 = jax.tree.map(lambda z: jnp.full_like(z, al.penalty_init), zeros)

@@ -90,12 +90,24 @@ class ALOptions:
             [`Options.tol`, `inner_tol`]: an inner solve stops once its progress is below
             the cost that the penalties still charge for the infeasibility. See
             `ALOptions.lean()`.
+        hessian: The curvature of the penalty terms in the inner solves. ``"full"``
+            (default): their exact Hessian, including the constraints' second derivatives
+            times the multiplier estimates ``max(0, lam + rho g)`` and ``lam + rho h``,
+            which is indefinite where a constraint is concave (an obstacle's
+            ``r^2 - |p - c|^2``). ``"gauss-newton"``: the constraints' second derivatives
+            are dropped (ALTRO's expansion), so each penalty term adds
+            ``rho J^T J`` on its active rows, positive semidefinite. Values, gradients
+            and so the optimum are the same; only the inner solver's model changes. It
+            changes nothing where every constraint is affine in (x, u). Measured
+            (benchmarks/bench_constraints.py): 82 instead of 197 inner iterations on
+            the point mass, 777 instead of 969 on the unicycle, 37 as before on the
+            acrobot (whose constraints are affine).
 
     Raises:
         ValueError: An unknown `schedule`, `max_outer_iterations` < 1, `penalty_init` <= 0,
             `penalty_growth` < 1, `penalty_max` < `penalty_init`, `shrink` outside (0, 1] or
-            `tol` <= 0, `inner_tol` <= 0, `inner_tol_decrease` < 1 or an unknown
-            `inner_tol_rule`.
+            `tol` <= 0, `inner_tol` <= 0, `inner_tol_decrease` < 1, an unknown
+            `inner_tol_rule` or an unknown `hessian`.
     """
 
     tol: float = 1e-6
@@ -109,8 +121,11 @@ class ALOptions:
     inner_tol: float | None = None
     inner_tol_decrease: float = 10.0
     inner_tol_rule: str = "violation"
+    hessian: str = "full"
 
     def __post_init__(self):
+        if self.hessian not in ("full", "gauss-newton"):
+            raise ValueError(f"hessian must be 'full' or 'gauss-newton', got {self.hessian!r}")
         if self.inner_tol_rule not in ("violation", "penalty"):
             raise ValueError(f"inner_tol_rule must be 'violation' or 'penalty', got {self.inner_tol_rule!r}")
         if self.inner_tol is not None and not self.inner_tol > 0:
@@ -161,15 +176,20 @@ class ALOptions:
     @classmethod
     def lean(cls, **changes) -> "ALOptions":
         """Fewer inner iterations: loose inner solves by the ``"penalty"`` rule (up to
-        ``inner_tol=1e-2``) and a steeper penalty schedule (``penalty_growth=100``,
-        ``shrink=0.1``); the same violation tolerance.
+        ``inner_tol=1e-2``), a steeper penalty schedule (``penalty_growth=100``,
+        ``shrink=0.1``) capped lower (``penalty_max=1e6``), and the Gauss-Newton curvature
+        of the penalty terms (``hessian="gauss-newton"``); the same violation tolerance.
 
-        Measured (benchmarks/bench_constraints.py, docs/constraints.md): 1.8-2.6 times
-        fewer inner iterations on cold solves; the default schedule stays the reference.
-        Not for warm MPC: over 15 warm steps of the point mass it took 1736 inner
-        iterations against the default's 430 (the carried penalties are already large).
-        In float32 its steep penalties can end a solve at `Status.REGULARIZATION_LIMIT`
-        (the point mass from rest, `ALOptions.lean(tol=1e-4)`, `Options(tol=1e-5)`).
+        Measured (benchmarks/bench_constraints.py, docs/constraints.md, inner
+        ``Options(tol=1e-8)``): 34 instead of 197 inner iterations on the point mass
+        (5.8x), 115 instead of 969 on the unicycle (8.4x, the same local minimum) and 19
+        instead of 37 on the acrobot (1.9x; its constraints are affine, so only the
+        schedule helps there), at violations of 1e-9 to 1e-7. The point mass may end at
+        the mirror image of the default's path around its obstacle (the same cost).
+        Warm MPC (15 steps of the point mass, multipliers and penalties carried): 413
+        inner iterations against the default's 430, but 379 against 233 over the 14 warm
+        steps. In float32 (``ALOptions.lean(tol=1e-4)``, ``Options(tol=1e-5)``, the point
+        mass from rest) it converges in 29 inner iterations against the default's 143.
 
         Args:
             **changes: Fields to change from that preset.
@@ -177,8 +197,8 @@ class ALOptions:
         Returns:
             The `ALOptions` of that preset.
         """
-        return dataclasses.replace(cls(inner_tol=1e-2, inner_tol_rule="penalty", penalty_growth=100.0, shrink=0.1),
-                                   **changes)
+        return dataclasses.replace(cls(inner_tol=1e-2, inner_tol_rule="penalty", penalty_growth=100.0, shrink=0.1,
+                                       penalty_max=1e6, hessian="gauss-newton"), **changes)
 
 
 # ----------------------------------------------------------------------------- constraint values

@@ -319,15 +319,25 @@ def test_trajax_schedule_option(pm_solution):
     assert float(ref.constraints.violation) < float(sol.constraints.violation)
 
 
+# The obstacle's centre lies on the line from the start to the goal, so the point mass has
+# two minima of equal cost, mirror images in that line: positions, velocities and inputs
+# reflect by MIRROR (the input box is inactive at both, |u| <= 2.2 < U_MAX).
+_LINE = GOAL[:2] / np.linalg.norm(GOAL[:2])
+MIRROR = 2.0 * np.outer(_LINE, _LINE) - np.eye(2)
+
+
 def _same_optimum_in_fewer_inner_iterations(opts, ref):
     """Solve the point mass with `opts`: converged, feasible, the reference's optimum (the
-    default schedule's, checked against SLSQP above) in under 3/4 of its inner iterations."""
+    default schedule's, checked against SLSQP above) or its mirror image, in under 3/4 of
+    its inner iterations."""
     sol = jilqr.solve(PM, X0_PM, U0_PM, PM_PARAMS, opts)
     assert sol.status == jilqr.Status.CONVERGED, sol.message
     assert float(sol.constraints.violation) <= 1e-6
     np.testing.assert_allclose(float(sol.cost), float(ref.cost), rtol=1e-5)
     assert float(sol.cost) >= float(ref.cost) - 1e-9  # not below the feasible optimum
-    np.testing.assert_allclose(np.asarray(sol.U), np.asarray(ref.U), atol=0.25)
+    U, U_ref = np.asarray(sol.U), np.asarray(ref.U)
+    assert np.abs(U_ref).max() < U_MAX
+    assert min(np.abs(U - U_ref).max(), np.abs(U - U_ref @ MIRROR.T).max()) <= 0.25
     assert int(sol.constraints.inner_iterations) < 0.75 * int(ref.constraints.inner_iterations)
     return sol
 
@@ -351,15 +361,52 @@ def test_loose_inner_tolerances(pm_solution):
 
 
 def test_lean_preset(pm_solution):
-    """`ALOptions.lean()` (the "penalty" inner-tolerance rule, steeper penalties): the same
-    feasible optimum as the default schedule (checked against SLSQP above) in fewer inner
-    iterations."""
+    """`ALOptions.lean()` (the "penalty" inner-tolerance rule, steeper penalties capped at
+    1e6, Gauss-Newton penalty curvature): the same feasible optimum as the default schedule
+    (checked against SLSQP above), or its mirror image, in fewer inner iterations."""
     opts = jilqr.Options(tol=1e-10, max_iterations=100, constraints=jilqr.ALOptions.lean())
-    # measured: cost 1.1e-6 (relative) above the reference, inputs within 0.16 of it, 111
-    # inner iterations against 211 (8 outer iterations)
+    # measured: cost 2.2e-6 (relative) above the reference, on the mirror side (inputs
+    # within 0.125 of the mirrored reference's), 38 inner iterations against 211 (6 outer)
     _same_optimum_in_fewer_inner_iterations(opts, pm_solution)
     with pytest.raises(ValueError, match="inner_tol_rule"):
         jilqr.ALOptions(inner_tol=1e-2, inner_tol_rule="dual")
+
+
+def test_gauss_newton_penalty_curvature():
+    """`ALOptions(hessian="gauss-newton")`: the inner problem's running and final costs have
+    the full ones' values and gradients, and the Hessian written out by hand: the cost's own
+    plus rho grad(g) grad(g)^T over the active PHR rows (lam + rho g > 0) and the equalities,
+    without the constraints' second derivatives (non-zero here: the obstacle is concave)."""
+    from jilqr._augmented_lagrangian import ALParams, augmented, initial_multipliers
+    full, gn = augmented(PM), augmented(PM, "gauss-newton")
+    lam, _ = initial_multipliers(PM, jnp.zeros((N_PM + 1, 4)), jnp.zeros((N_PM, 2)), PM_PARAMS)
+    lam = jax.tree.map(lambda a: jnp.full_like(a, 0.5), lam)
+    rho = jax.tree.map(lambda a: jnp.full_like(a, 2.0), lam)
+    P = ALParams(PM_PARAMS, jnp.asarray(0, jnp.int32), lam, rho)
+    # inside the obstacle, and the second input beyond its lower bound: 2 of 5 rows active
+    x, u, t = jnp.array([1.1, 0.2, 0.4, -0.2]), jnp.array([0.5, -3.2]), 3
+    z = jnp.concatenate([x, u])
+    running = [lambda z, a=a: a.l(z[:4], z[4:], t, P) for a in (full, gn)]
+    assert float(running[0](z)) == float(running[1](z))
+    np.testing.assert_allclose(jax.grad(running[1])(z), jax.grad(running[0])(z), rtol=1e-14, atol=1e-14)
+    g = pm_ineq(x, u, PM_PARAMS)
+    on = np.asarray(0.5 + 2.0 * g > 0)
+    assert on.tolist() == [True, False, False, False, True]
+    J = np.asarray(jax.jacfwd(lambda z: pm_ineq(z[:4], z[4:], PM_PARAMS))(z))
+    own = np.asarray(jax.hessian(lambda z: pm_l(z[:4], z[4:], None))(z))
+    expected = own + 2.0 * J[on].T @ J[on]
+    np.testing.assert_allclose(np.asarray(jax.hessian(running[1])(z)), expected, rtol=1e-13, atol=1e-13)
+    # the full Hessian adds (lam + rho g) times the obstacle's curvature -2 I on the position
+    dropped = np.zeros((6, 6))
+    dropped[:2, :2] = -2.0 * float(0.5 + 2.0 * g[0]) * np.eye(2)
+    np.testing.assert_allclose(np.asarray(jax.hessian(running[0])(z)), expected + dropped, rtol=1e-13, atol=1e-13)
+    # final equality x_N = goal: affine, so both Hessians are rho I
+    xf = jnp.array([1.9, 0.35, 0.1, 0.0])
+    for a in (full, gn):
+        np.testing.assert_allclose(np.asarray(jax.hessian(lambda x: a.lf(x, N_PM, P))(xf)), 2.0 * np.eye(4),
+                                   rtol=1e-14, atol=1e-14)
+    with pytest.raises(ValueError, match="hessian"):
+        jilqr.ALOptions(hessian="newton")
 
 
 def test_float32(pm_solution):
