@@ -27,6 +27,10 @@ demo: $(STAMP)
 # assertions is never retried.
 JILQR_TEST_CACHE ?= run
 export JILQR_TEST_CACHE
+# XLA's elemental CPU emitters instead of its MLIR fusion emitters: half the compile time,
+# results equal to round-off (JILQR_TEST_XLA=default compiles as users do; tests/conftest.py).
+JILQR_TEST_XLA ?= fast
+export JILQR_TEST_XLA
 test: $(STAMP)
 	$(PY) tests/run_suite.py -q -m "not slow" -n 2 --dist loadfile
 

@@ -1,5 +1,6 @@
 """Test-session set-up: float64, a persistent compilation cache shared by every process of
-the run, hypothesis profiles, and an optional per-test compile counter.
+the run, XLA's faster-compiling CPU emitters, hypothesis profiles, and an optional per-test
+compile counter.
 
 - **Compilation cache: on for `make test`.** The suite is bound by XLA compilation, and a
   persistent compilation cache (``JAX_COMPILATION_CACHE_DIR``) shared by the xdist
@@ -10,6 +11,13 @@ the run, hypothesis profiles, and an optional per-test compile counter.
   ``JILQR_TEST_CACHE=keep`` keeps one in ``~/.cache/jilqr/jax-tests`` across runs (faster
   locally); ``0`` (the default of a plain ``pytest``) uses none. A cached executable is the
   same program, so no number depends on the choice.
+- **XLA's CPU emitters: the older ones for `make test`.** ``JILQR_TEST_XLA=fast`` (the
+  Makefile's default) compiles with ``--xla_cpu_use_fusion_emitters=false``: XLA's
+  elemental LLVM emitters instead of its MLIR fusion emitters. The same programs compile in
+  half the time (the suite's compile seconds 1404 to 657) and agree with the default build
+  to round-off (docs/design.md, "The test suite"). ``JILQR_TEST_XLA=default`` (the default
+  of a plain ``pytest``) compiles as users do. An XLA that does not know the flag (it
+  aborts on unknown flags) is asked first, in a child process, and then keeps its default.
 - **Compiled programs are freed after each module** (`_release_compiled_programs`). The
   worker crashes of earlier runs (``Segmentation fault`` or ``Aborted`` inside XLA's
   compiler, or inside the cache's (de)serialization, at different tests each run) were the
@@ -29,6 +37,8 @@ import json
 import os
 import pathlib
 import shutil
+import subprocess
+import sys
 import tempfile
 
 _CACHE_MODE = os.environ.get("JILQR_TEST_CACHE", "0")
@@ -45,6 +55,20 @@ if _CACHE_MODE in ("run", "keep"):
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+# XLA's CPU code generator (see the module docstring). Decided once, in the controlling
+# process; the workers and subprocesses inherit XLA_FLAGS.
+_FAST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+if os.environ.get("JILQR_TEST_XLA", "default") == "fast" and "JILQR_TEST_XLA_FLAGS" not in os.environ:
+    _flags = os.environ.get("XLA_FLAGS", "")
+    # an XLA that does not know the flag aborts the process on it: ask a child first
+    _probe = subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
+                            env={**os.environ, "XLA_FLAGS": f"{_flags} {_FAST_XLA_FLAG}".strip()},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    if _probe.returncode == 0:
+        _flags = f"{_flags} {_FAST_XLA_FLAG}".strip()
+        os.environ["XLA_FLAGS"] = _flags
+    os.environ["JILQR_TEST_XLA_FLAGS"] = _flags  # what the run uses, for the report header
+
 import jax  # noqa: E402  (after the cache variables above)
 import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
@@ -55,6 +79,12 @@ settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None
                           suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("dev", deadline=None, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+
+def pytest_report_header(config):
+    return f"XLA_FLAGS: {os.environ.get('XLA_FLAGS', '') or '(none)'} (JILQR_TEST_XLA={os.environ.get('JILQR_TEST_XLA', 'default')})"
+
 
 # ----------------------------------------------------------------------------- memory maps
 

@@ -351,11 +351,12 @@ def test_loose_inner_tolerances(pm_solution):
     # iterations against 211
     sol = _same_optimum_in_fewer_inner_iterations(opts, pm_solution)
     # under vmap the loose tolerances are batched (they follow each member's violation);
-    # each member is its own solve (measured: U equal to 0.0)
+    # each member is its own solve (measured: U equal to 0.0 with XLA's default CPU emitters,
+    # 6.9e-12 apart with the elemental ones of `make test`; tolerance 1e-10, 15x that)
     starts = jnp.stack([jnp.asarray(X0_PM), jnp.asarray(X0_PM) + jnp.asarray([0.05, -0.05, 0.0, 0.0])])
     batch = jax.vmap(lambda x0: jilqr.solve(PM, x0, U0_PM, PM_PARAMS, opts))(starts)
     assert np.all(np.asarray(batch.status) == jilqr.Status.CONVERGED)
-    np.testing.assert_allclose(np.asarray(batch.U[0]), np.asarray(sol.U), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(batch.U[0]), np.asarray(sol.U), rtol=0, atol=1e-10)
     with pytest.raises(ValueError, match="inner_tol"):
         jilqr.ALOptions(inner_tol=0.0)
 

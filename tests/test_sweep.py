@@ -46,7 +46,8 @@ SHARDED_SCRIPT = textwrap.dedent(f"""
 def sharded_run(tmp_path_factory):
     """Start the two-device run first, so that it overlaps the in-process tests."""
     path = str(tmp_path_factory.mktemp("sharded") / "stats.npz")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     proc = subprocess.Popen([sys.executable, "-c", SHARDED_SCRIPT, path], env=env, cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     yield proc, path
