@@ -27,7 +27,7 @@ demo: $(STAMP)
 # assertions is never retried.
 JILQR_TEST_CACHE ?= run
 export JILQR_TEST_CACHE
-# XLA's elemental CPU emitters instead of its MLIR fusion emitters: half the compile time,
+# XLA's elemental CPU emitters instead of its MLIR fusion emitters: 60 % of the compile time,
 # results equal to round-off (JILQR_TEST_XLA=default compiles as users do; tests/conftest.py).
 JILQR_TEST_XLA ?= fast
 export JILQR_TEST_XLA

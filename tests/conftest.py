@@ -14,8 +14,8 @@ compile counter.
 - **XLA's CPU emitters: the older ones for `make test`.** ``JILQR_TEST_XLA=fast`` (the
   Makefile's default) compiles with ``--xla_cpu_use_fusion_emitters=false``: XLA's
   elemental LLVM emitters instead of its MLIR fusion emitters. The same programs compile in
-  half the time (the suite's compile seconds 1404 to 657) and agree with the default build
-  to round-off (docs/design.md, "The test suite"). ``JILQR_TEST_XLA=default`` (the default
+  60 % of the time (the suite's compile seconds 1231 to 736, back to back) and agree with
+  the default build to round-off (docs/design.md, "The test suite"). ``JILQR_TEST_XLA=default`` (the default
   of a plain ``pytest``) compiles as users do. An XLA that does not know the flag (it
   aborts on unknown flags) is asked first, in a child process, and then keeps its default.
 - **Compiled programs are freed after each module** (`_release_compiled_programs`). The
