@@ -56,9 +56,9 @@ if _CACHE_MODE in ("run", "keep"):
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 # XLA's CPU code generator (see the module docstring). Decided once, in the controlling
-# process; the workers and subprocesses inherit XLA_FLAGS.
+# process; the workers and subprocesses inherit XLA_FLAGS and the marker, and do not probe.
 _FAST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
-if os.environ.get("JILQR_TEST_XLA", "default") == "fast" and "JILQR_TEST_XLA_FLAGS" not in os.environ:
+if os.environ.get("JILQR_TEST_XLA", "default") == "fast" and "JILQR_TEST_XLA_DECIDED" not in os.environ:
     _flags = os.environ.get("XLA_FLAGS", "")
     # an XLA that does not know the flag aborts the process on it: ask a child first
     _probe = subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
@@ -67,7 +67,7 @@ if os.environ.get("JILQR_TEST_XLA", "default") == "fast" and "JILQR_TEST_XLA_FLA
     if _probe.returncode == 0:
         _flags = f"{_flags} {_FAST_XLA_FLAG}".strip()
         os.environ["XLA_FLAGS"] = _flags
-    os.environ["JILQR_TEST_XLA_FLAGS"] = _flags  # what the run uses, for the report header
+    os.environ["JILQR_TEST_XLA_DECIDED"] = "1"
 
 import jax  # noqa: E402  (after the cache variables above)
 import pytest  # noqa: E402
@@ -79,7 +79,6 @@ settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None
                           suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("dev", deadline=None, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
-
 
 
 def pytest_report_header(config):
