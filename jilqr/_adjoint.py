@@ -155,13 +155,19 @@ _SECOND_ORDER = (
 )
 
 
-@jax.custom_jvp
-def _first_order_only(x):
-    return x
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _first_order_only(primal: Callable, args):
+    """``primal(*args)``, which must not be differentiated (second order raises).
+
+    It is also why a solve and its gradient share one compiled primal program. The JVP rule
+    below is traced with its primals known (`jax.linearize`); a `custom_jvp` call whose
+    inputs are all known is evaluated as it is, whereas a bare ``jax.jit`` call is partially
+    evaluated, traced anew and compiled a second time."""
+    return primal(*args)
 
 
 @_first_order_only.defjvp
-def _first_order_only_jvp(primals, tangents):
+def _first_order_only_jvp(primal, primals, tangents):
     raise NotImplementedError(_SECOND_ORDER)
 
 
@@ -202,11 +208,7 @@ def _implicit_solution_jvp(primal, tangent, problem, primals, tangents):
     # The primal solve runs on undifferentiated values. Should an outer transformation
     # differentiate them once more (second order), `_first_order_only` sees a tangent and
     # raises, instead of differentiating the while loop or mixing rules silently.
-    marked = jax.tree.map(
-        lambda v: _first_order_only(v) if jnp.issubdtype(jnp.result_type(v), jnp.inexact) else v,
-        (x0, warm, params, bounds, t0),
-    )
-    sol = primal(*marked)
+    sol = _first_order_only(primal, (x0, warm, params, bounds, t0))
     X_dot, U_dot, cost_dot = tangent(problem, sol, x0, params, x0_dot, params_dot, bounds, bounds_dot, t0)
     sol_dot = jax.tree.map(_zero_tangent, sol)._replace(X=X_dot, U=U_dot, cost=cost_dot)
     return sol, sol_dot
