@@ -44,6 +44,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._batching import batched_carry
 from ._constraints import constraint_values, final_values, max_violation, stage_values, violations
 from ._iterate import iterate
 from ._options import ALOptions
@@ -213,6 +214,8 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
         lam = jax.tree.map(lambda a, b: jnp.where(bad, b, a), lam, c.lam)
         return _Carry(sol, lam, rho, viol, violation, outer, c.inner + sol.iterations, done, tol)
 
+    if options.batch_decisions:  # the outer loop's body is batched once under vmap (`_batching`)
+        init = batched_carry(init, params, bounds, t0, start_ok, active)
     c = jax.lax.while_loop(lambda c: ~c.done, body, init)
     sol = c.sol
     status = jnp.where((sol.status != Status.NONFINITE) & (c.violation > al.tol),

@@ -82,6 +82,33 @@ def update_if(active, fn, state, *args, batched: bool = True, compact: bool = Tr
     return jax.lax.cond(active, lambda s: fn(s, *args), lambda s: s, state)
 
 
+def batched_carry(carry, *refs):
+    """`carry` unchanged; under `vmap`, with every leaf batched when any leaf of `carry` or
+    `refs` is (what a `lax.while_loop` reads besides its carry: pass it in `refs`).
+
+    For the initial carry of a `while_loop` that may run under `vmap`. JAX batches a loop
+    by a fixpoint on which carry leaves are batched: one batching of the body per pass,
+    and one more for the final program unless the last pass can be reused (it can when the
+    whole carry is batched). A loop body with a batched condition ends up with the whole
+    carry batched anyway; entering so, the fixpoint ends after its first pass and the final
+    program reuses it, so the body (the rules of `masked_update` inside it included) is
+    batched once instead of twice or three times, and nested loops multiply the saving.
+    The program is the same: only tracing gets cheaper. Outside `vmap` it is the identity.
+    Forward mode only, like `masked_update`."""
+
+    @custom_vmap
+    def same(carry, refs):
+        return carry
+
+    @same.def_vmap
+    def rule(axis_size, in_batched, carry, refs):
+        carry_b, _ = in_batched
+        out = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), carry, carry_b)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return same(carry, refs)
+
+
 def _select(mask, new, old):
     return jax.tree.map(lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), new, old)
 

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from ._backward_pass import backward_pass
-from ._batching import update_if
+from ._batching import batched_carry, update_if
 from ._derivatives import Derivatives, curvature_points, derivatives, dynamics_curvature
 from ._line_search import LineSearchResult, line_search
 from ._options import Options
@@ -205,6 +205,8 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
                                                        lambda c: body(c, params, bounds, t0, tol), c), None),
                             init, length=options.max_iterations)
     else:
+        if batched:
+            init = batched_carry(init, params, bounds, t0, tol)
         c = jax.lax.while_loop(lambda c: ~c.done, lambda c: update_if(~c.done, body, c, params, bounds, t0, tol,
                                                                               batched=batched, unbatched_active=True),
                                init)

@@ -50,6 +50,42 @@ def test_masked_update_equals_cond(batched, which):
             assert float(out[0][i]) == float(STATE[0][i])
 
 
+def test_batched_carry_batches_a_loop_body_once():
+    """`batched_carry`: the identity outside vmap; under vmap, a while loop whose carry
+    enters partly unbatched has its body batched once, not once per pass of JAX's fixpoint
+    on the carry's batching, with the same results bit for bit. Counted as the library's
+    loops see it: by the traces of a `masked_update` in the body, whose batching rule
+    traces its function again on every pass."""
+    traces = []
+
+    def step(c, a):
+        traces.append(None)
+        i, s, h = c
+        return i + 1, s + a * jnp.sin(s + i), h.at[i].set(s)
+
+    def loop(x, a, use):
+        init = (jnp.asarray(0), x, jnp.zeros(8))  # i and the history h enter unbatched
+        if use:
+            init = _batching.batched_carry(init, a)
+        return jax.lax.while_loop(lambda c: (c[1] < 2.0) & (c[0] < 8),
+                                  lambda c: _batching.masked_update((c[1] < 2.0) & (c[0] < 8), step, c, a,
+                                                                    compact=False), init)
+
+    init = (jnp.asarray(0), jnp.asarray(0.3), jnp.zeros(8))
+    assert _batching.batched_carry(init, jnp.asarray(1.0)) == init
+    x, a = jnp.linspace(0.1, 0.9, 5), jnp.linspace(0.2, 0.6, 5)
+    counts, outs = [], []
+    for use in (False, True):
+        traces.clear()
+        outs.append(jax.jit(jax.vmap(lambda x, a: loop(x, a, use)))(x, a))
+        counts.append(len(traces))
+    for got, want in zip(outs[1], outs[0]):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    # one trace of the unbatched body, then one per batching of the loop body
+    assert counts[1] == 2 and counts[0] > counts[1], counts
+    print("traces without, with batched_carry:", counts)
+
+
 def test_unbatched_predicate_and_plain_cond():
     """An unbatched predicate under vmap is one real cond; `batched=False` is lax.cond."""
     f = jax.vmap(lambda s, a: _batching.masked_update(jnp.array(True), fn, s, a, 0.25))

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._batching import batched_carry
 from .._bounds import normalize as normalize_bounds
 from .._bounds import project as project_bounds
 from .._problem import Problem, note_problem
@@ -124,6 +125,8 @@ def _loop_advance(problem, carry: LoopCarry, stop_at, params, key, noise_std, op
         done = reached | (i + 1 >= S) | ~finite
         return LoopCarry(state, i + 1, done, reached, err, log)
 
+    if options.solver.batch_decisions:  # the body is batched once under vmap (`_batching.batched_carry`)
+        carry = batched_carry(carry, stop_at, params, key, noise_std, plant, bounds)
     return jax.lax.while_loop(cond, body, carry)
 
 
