@@ -121,6 +121,7 @@ class _Carry(NamedTuple):
     inner: jax.Array
     done: jax.Array
     tol: jax.Array | None  # the next inner solve's tolerance (`ALOptions.inner_tol`); None: options.tol
+    tight: jax.Array | None = None  # with inner_tol: the last inner solve ran at options.tol
 
 
 def initial_multipliers(problem: Problem, X, U, params, t0=0):
@@ -172,7 +173,8 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
     else:
         tol0 = jnp.maximum(jnp.asarray(al.inner_tol, dtype), final_tol)
     init = _Carry(sol0, lam0, rho0, viol0, max_violation(viol0), jnp.asarray(0, jnp.int32),
-                  jnp.asarray(0, jnp.int32), jnp.array(False) if active is None else ~active, tol0)
+                  jnp.asarray(0, jnp.int32), jnp.array(False) if active is None else ~active, tol0,
+                  jnp.array(True) if loose else None)
 
     def body(c: _Carry) -> _Carry:
         if loose:  # the loose inner solve, from the previous one's mu
@@ -212,7 +214,8 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
         done = ok | bad | (outer >= al.max_outer_iterations)
         # Keep the multipliers of a non-finite start as they were.
         lam = jax.tree.map(lambda a, b: jnp.where(bad, b, a), lam, c.lam)
-        return _Carry(sol, lam, rho, viol, violation, outer, c.inner + sol.iterations, done, tol)
+        tight = (c.tol <= final_tol) if loose else None
+        return _Carry(sol, lam, rho, viol, violation, outer, c.inner + sol.iterations, done, tol, tight)
 
     if options.batch_decisions:  # the outer loop's body is batched once under vmap (`_batching`)
         init = batched_carry(init, params, bounds, t0, start_ok, active)
@@ -220,6 +223,8 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
     sol = c.sol
     status = jnp.where((sol.status != Status.NONFINITE) & (c.violation > al.tol),
                        Status.CONSTRAINT_VIOLATION, sol.status).astype(jnp.int32)
+    if loose:  # stopped by max_outer_iterations before a solve at options.tol: not converged
+        status = jnp.where((status == Status.CONVERGED) & ~c.tight, Status.MAX_ITERATIONS, status).astype(jnp.int32)
     cost = trajectory_cost(problem, sol.X, sol.U, params, t0)
     info = ConstraintInfo(violation=c.violation, multipliers=c.lam, penalties=c.rho, outer_iterations=c.outer,
                           inner_iterations=c.inner)

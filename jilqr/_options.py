@@ -70,7 +70,8 @@ class ALOptions:
             `Options.tol`. A float (experimental): the tolerance of the first inner solve;
             each later one gets the previous violation divided by `inner_tol_decrease`,
             clipped to [`Options.tol`, `inner_tol`], and `Options.tol` once the violation
-            is within `tol`. The loop ends only after an inner solve at `Options.tol`.
+            is within `tol`. The loop ends only after an inner solve at `Options.tol`;
+            stopped by `max_outer_iterations` before one, the status is MAX_ITERATIONS.
             Each inner solve then starts from the previous one's regularization mu.
             Measured (benchmarks/bench_constraints.py, ``inner_tol=1e-2``): 104 instead of
             197 inner iterations on the point mass (same cost to 8e-7), 449 instead of 969

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import PENDULUM, pendulum_params
 
 import jilqr
 from jilqr.systems import acrobot
@@ -359,6 +360,25 @@ def test_loose_inner_tolerances(pm_solution):
     np.testing.assert_allclose(np.asarray(batch.U[0]), np.asarray(sol.U), rtol=0, atol=1e-10)
     with pytest.raises(ValueError, match="inner_tol"):
         jilqr.ALOptions(inner_tol=0.0)
+
+
+def test_loose_inner_tolerances_stopped_early_are_not_converged():
+    """With `inner_tol`, a loop stopped by `max_outer_iterations` before any inner solve at
+    `Options.tol` reports MAX_ITERATIONS, even with every constraint satisfied: on the
+    pendulum with an inequality slack everywhere (u <= 100 where |u| < 11), the first,
+    loose solve is feasible, and the one at 1e-10 that would finish the loop never runs.
+    The history says why: its accepted steps stop at a decrease far above 1e-10 (measured
+    5.1e-3; with a second outer iteration the loop converges, down to 7.5e-11)."""
+    prob = jilqr.Problem(PENDULUM.dynamics, PENDULUM.running_cost, PENDULUM.final_cost,
+                         inequality=lambda x, u, p: u - 100.0)
+    opts = jilqr.Options(tol=1e-10, max_iterations=100,
+                         constraints=jilqr.ALOptions(inner_tol=1e-2, max_outer_iterations=1))
+    sol = jilqr.solve(prob, jnp.zeros(2), jnp.zeros((25, 1)), pendulum_params(), opts)
+    assert float(sol.constraints.violation) == 0.0 and int(sol.constraints.outer_iterations) == 1
+    accepted = np.asarray(sol.history.accepted)
+    last = np.asarray(sol.history.actual_reduction)[accepted][-1]
+    assert 1e-6 < last < 1e-2, last  # converged to the loose tolerance only
+    assert sol.status_name == "max_iterations", sol.status_name
 
 
 def test_lean_preset(pm_solution):
