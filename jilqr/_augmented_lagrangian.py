@@ -214,7 +214,7 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
         done = ok | bad | (outer >= al.max_outer_iterations)
         # Keep the multipliers of a non-finite start as they were.
         lam = jax.tree.map(lambda a, b: jnp.where(bad, b, a), lam, c.lam)
-        tight = (c.tol <= final_tol) if loose else None
+        tight = None if c.tol is None else c.tol <= final_tol  # c.tol is None unless loose
         return _Carry(sol, lam, rho, viol, violation, outer, c.inner + sol.iterations, done, tol, tight)
 
     if options.batch_decisions:  # the outer loop's body is batched once under vmap (`_batching`)
@@ -223,7 +223,7 @@ def al_iterate(problem: Problem, X, U, params, options, *, mu=None, start_ok=Non
     sol = c.sol
     status = jnp.where((sol.status != Status.NONFINITE) & (c.violation > al.tol),
                        Status.CONSTRAINT_VIOLATION, sol.status).astype(jnp.int32)
-    if loose:  # stopped by max_outer_iterations before a solve at options.tol: not converged
+    if c.tight is not None:  # loose: stopped by max_outer_iterations before a solve at options.tol
         status = jnp.where((status == Status.CONVERGED) & ~c.tight, Status.MAX_ITERATIONS, status).astype(jnp.int32)
     cost = trajectory_cost(problem, sol.X, sol.U, params, t0)
     info = ConstraintInfo(violation=c.violation, multipliers=c.lam, penalties=c.rho, outer_iterations=c.outer,
