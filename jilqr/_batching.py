@@ -58,8 +58,7 @@ def masked_update(active, fn, state, *args, compact: bool = True, unbatched_acti
     def rule(axis_size, in_batched, active, state, args):
         active_b, state_b, args_b = in_batched
         # Batch every state leaf (the output is batched anyway); args keep their axes.
-        state = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)),
-                             state, state_b)
+        state = _batch_all(axis_size, state, state_b)
         in_axes = jax.tree.map(lambda b: 0 if b else None, args_b)
         run_all = jax.vmap(lambda s, a: fn(s, *a), in_axes=(0, in_axes))
         if not active_b:  # one decision for the whole batch already
@@ -102,11 +101,16 @@ def batched_carry(carry, *refs):
 
     @same.def_vmap
     def rule(axis_size, in_batched, carry, refs):
-        carry_b, _ = in_batched
-        out = jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), carry, carry_b)
+        out = _batch_all(axis_size, carry, in_batched[0])
         return out, jax.tree.map(lambda _: True, out)
 
     return same(carry, refs)
+
+
+def _batch_all(axis_size, tree, batched):
+    """Every leaf of `tree` with a leading batch axis: the unbatched ones (`batched` False)
+    broadcast to `axis_size`."""
+    return jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), tree, batched)
 
 
 def _select(mask, new, old):

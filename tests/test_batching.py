@@ -83,7 +83,6 @@ def test_batched_carry_batches_a_loop_body_once():
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
     # one trace of the unbatched body, then one per batching of the loop body
     assert counts[1] == 2 and counts[0] > counts[1], counts
-    print("traces without, with batched_carry:", counts)
 
 
 def test_unbatched_predicate_and_plain_cond():
