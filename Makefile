@@ -31,6 +31,10 @@ export JILQR_TEST_CACHE
 # results equal to round-off (JILQR_TEST_XLA=default compiles as users do; tests/conftest.py).
 JILQR_TEST_XLA ?= fast
 export JILQR_TEST_XLA
+# The m = 1 backward scan unrolled by 1 instead of 8 in the test processes: XLA compiles every
+# unrolled copy; the same results (JILQR_TEST_UNROLL=default runs the library's 8; tests/conftest.py).
+JILQR_TEST_UNROLL ?= 1
+export JILQR_TEST_UNROLL
 test: $(STAMP)
 	$(PY) tests/run_suite.py -q -m "not slow" -n 2 --dist loadfile
 

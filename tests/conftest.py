@@ -18,6 +18,15 @@ compile counter.
   the default build to round-off (docs/design.md, "The test suite"). ``JILQR_TEST_XLA=default`` (the default
   of a plain ``pytest``) compiles as users do. An XLA that does not know the flag (it
   aborts on unknown flags) is asked first, in a child process, and then keeps its default.
+- **The backward scan unrolled by 1: `make test`.** ``JILQR_TEST_UNROLL=1`` (the
+  Makefile's default) runs the m = 1 backward scan unrolled by 1 in the test processes
+  instead of the library's 8 (`jilqr._riccati.scan_unroll`), in float64: XLA compiles every
+  unrolled copy, and the suite compiles in 0.79 of the time (docs/design.md, "The
+  test suite"). The float64 results are the default program's bit for bit:
+  tests/test_solver.py::test_the_default_unroll_gives_the_suites_results compares the two,
+  and every subprocess (the CLI tests, the notebooks, the README) runs the default.
+  ``JILQR_TEST_UNROLL=default`` (the default of a plain ``pytest``) runs the library as
+  users do.
 - **Compiled programs are freed after each module** (`_release_compiled_programs`). The
   worker crashes of earlier runs (``Segmentation fault`` or ``Aborted`` inside XLA's
   compiler, or inside the cache's (de)serialization, at different tests each run) were the
@@ -75,6 +84,28 @@ from hypothesis import HealthCheck, settings  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+# The backward scan's unroll factor (see the module docstring). Only this process and the
+# xdist workers that load this file: subprocesses (CLI, notebooks) run the library's own.
+import jax.numpy as jnp  # noqa: E402
+
+import jilqr._backward_pass  # noqa: E402
+
+LIBRARY_BACKWARD_SWEEP = jilqr._backward_pass.backward_sweep
+
+
+def _float64_sweeps_unrolled_by_1(F, *args, unroll=None, **kwargs):
+    """The solver's backward sweep, unrolled by 1 where the library would choose (unroll None)
+    and the arithmetic is float64. Float32 keeps the library's factor: there the two programs
+    round differently (the paper's float32 acrobot: 56 iterations instead of 55, X 1.3e-2
+    apart)."""
+    if unroll is None and F.dtype == jnp.float64:
+        unroll = 1
+    return LIBRARY_BACKWARD_SWEEP(F, *args, unroll=unroll, **kwargs)
+
+
+if os.environ.get("JILQR_TEST_UNROLL", "default") == "1":
+    jilqr._backward_pass.backward_sweep = _float64_sweeps_unrolled_by_1
+
 settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("dev", deadline=None, print_blob=True)
@@ -82,7 +113,25 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 def pytest_report_header(config):
-    return f"XLA_FLAGS: {os.environ.get('XLA_FLAGS', '') or '(none)'} (JILQR_TEST_XLA={os.environ.get('JILQR_TEST_XLA', 'default')})"
+    return (f"XLA_FLAGS: {os.environ.get('XLA_FLAGS', '') or '(none)'} (JILQR_TEST_XLA={os.environ.get('JILQR_TEST_XLA', 'default')}); "
+            f"backward scan unroll: JILQR_TEST_UNROLL={os.environ.get('JILQR_TEST_UNROLL', 'default')}")
+
+
+@pytest.fixture
+def library_scan_unroll(monkeypatch):
+    """Within the test, the backward scan unrolls as the library does (8 for m = 1), whatever
+    JILQR_TEST_UNROLL says; yields a function that switches to the suite's factor (1 in
+    float64). jit caches do not see the factor (it is read while tracing), so the compiled
+    programs are cleared at each switch and on exit."""
+    jax.clear_caches()
+    monkeypatch.setattr(jilqr._backward_pass, "backward_sweep", LIBRARY_BACKWARD_SWEEP)
+
+    def suite_unroll():
+        jax.clear_caches()
+        monkeypatch.setattr(jilqr._backward_pass, "backward_sweep", _float64_sweeps_unrolled_by_1)
+
+    yield suite_unroll
+    jax.clear_caches()
 
 
 # ----------------------------------------------------------------------------- memory maps

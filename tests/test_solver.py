@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jilqr
+import jilqr._riccati
 from jilqr._solve import _solve
 from jilqr.parts import backward_pass
 
@@ -296,3 +297,30 @@ def test_two_input_nonlinear_solve_matches_scipy(unicycle_solution):
     # both inputs are used, and the goal is nearly reached
     assert float(jnp.min(jnp.max(jnp.abs(sol.U), axis=0))) > 0.1
     assert float(jnp.max(jnp.abs(sol.X[-1] - p["goal"]))) < 0.1
+
+
+def test_the_default_unroll_gives_the_suites_results(library_scan_unroll):
+    """`make test` runs the m = 1 backward scan unrolled by 1 in float64 (JILQR_TEST_UNROLL=1,
+    tests/conftest.py); users run the library's 8. The two programs give the same solves,
+    bounded solves and implicit gradients bit for bit (the adjoint's KKT sweep unrolls the
+    same way), at a horizon that 8 does not divide. Both sides run here, whatever the
+    suite's setting."""
+    p = pendulum_params()
+    N = 37
+    U0 = 0.1 * jnp.ones((N, 1))
+    x0 = jnp.array([0.1, 0.0])
+
+    def results():
+        sol = jilqr.solve(PENDULUM, x0, U0, p)
+        bounded = jilqr.solve(PENDULUM, x0, U0, p, bounds=(-1.0, 1.0))
+        grad = jax.grad(lambda x: jilqr.solve(PENDULUM, x, U0, p).cost)(x0)
+        return sol, bounded, grad
+
+    assert jilqr._riccati.scan_unroll(1, False) == 8  # users' factor, in effect for `default`
+    default = results()
+    library_scan_unroll()  # the suite's factor
+    one = results()
+    assert default[0].status_name == "converged" and int(default[0].iterations) > 3
+    assert float(jnp.max(jnp.abs(default[1].U))) == 1.0  # a bound is active
+    for a, b in zip(jax.tree.leaves(default), jax.tree.leaves(one)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
