@@ -222,9 +222,12 @@ def test_mpc_vmap_and_float32():
                       jilqr.Options(max_iterations=100))
     assert s32.X.dtype == jnp.float32 and s32.status_name == "converged"
     assert np.max(np.abs(np.linalg.norm(np.asarray(s32.X[:, :4]), axis=1) - 1)) < 1e-6
-    # float32 solves the same problem: its optimal inputs agree with float64's to float32 accuracy
+    # float32 solves the same problem: its optimal inputs agree with float64's (same options)
+    # to float32 accuracy. Measured: max |U32 - U64| 1.1e-6 (15 iterations each); the
+    # tolerance is about 100x that. A different stopping point is much further away: the
+    # float64 solve at tol 1e-10 (OPTS) differs by 1.0e-3.
     s64 = jilqr.solve(BODY, X0, jnp.zeros((N, 3)), W, jilqr.Options(max_iterations=100))
-    np.testing.assert_allclose(np.asarray(s32.U), np.asarray(s64.U), atol=2e-3)
+    np.testing.assert_allclose(np.asarray(s32.U), np.asarray(s64.U), atol=1e-4)
 
 
 def test_model_correction_in_the_tangent_space():
