@@ -24,7 +24,9 @@ compile counter.
   unrolled copy, and the suite compiles in 0.79 of the time (docs/design.md, "The
   test suite"). The float64 results are the default program's bit for bit:
   tests/test_solver.py::test_the_default_unroll_gives_the_suites_results compares the two,
-  and every subprocess (the CLI tests, the notebooks, the README) runs the default.
+  float32 keeps the library's factor, and so does every other process (the notebook kernel
+  with the notebooks and the README's example, test_sweep's sharded run, test_faults'
+  killed sweep).
   ``JILQR_TEST_UNROLL=default`` (the default of a plain ``pytest``) runs the library as
   users do.
 - **Compiled programs are freed after each module** (`_release_compiled_programs`). The
@@ -85,7 +87,8 @@ from hypothesis import HealthCheck, settings  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 # The backward scan's unroll factor (see the module docstring). Only this process and the
-# xdist workers that load this file: subprocesses (CLI, notebooks) run the library's own.
+# xdist workers that load this file: other processes (the notebook kernel, the subprocess
+# tests) run the library's own.
 import jax.numpy as jnp  # noqa: E402
 
 import jilqr._backward_pass  # noqa: E402
