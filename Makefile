@@ -6,10 +6,14 @@ DOCS_STAMP := $(VENV)/.installed-docs
 
 .PHONY: venv demo test test-all lint bench docs docs-serve clean
 
+# pip byte-compiles what it installs on one core (19 of its 36 s here); compileall does the
+# same on every core. It skips files that do not compile, as pip does (some packages ship
+# Python 2 examples; none does today), hence the `|| true`. Same .pyc files (8135 of them).
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
-	$(PY) -m pip install -e '.[dev]'
+	$(PY) -m pip install --no-compile -e '.[dev]'
+	$(PY) -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
 	touch $(STAMP)
 
 venv: $(STAMP)
