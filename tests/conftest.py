@@ -20,9 +20,9 @@ compile counter.
   aborts on unknown flags) is asked first, in a child process, and then keeps its default.
 - **The backward scan unrolled by 1: `make test`.** ``JILQR_TEST_UNROLL=1`` (the
   Makefile's default) runs the m = 1 backward scan unrolled by 1 in the test processes
-  instead of the library's 8 (`jilqr._riccati.scan_unroll`), in float64: XLA compiles every
-  unrolled copy, and the suite compiles in 0.79 of the time (docs/design.md, "The
-  test suite"). The float64 results are the default program's bit for bit:
+  instead of the library's 8 (`jilqr._riccati.scan_unroll`), in float64, in the solver's
+  and the adjoint's sweeps: XLA compiles every unrolled copy, and the suite compiles in
+  0.79 of the time (docs/design.md, "The test suite"). The float64 results are the default program's bit for bit:
   tests/test_solver.py::test_the_default_unroll_gives_the_suites_results compares the two,
   float32 keeps the library's factor, and so does every other process (the notebook kernel
   with the notebooks and the README's example, test_sweep's sharded run, test_faults'
@@ -91,13 +91,14 @@ jax.config.update("jax_enable_x64", True)
 # tests) run the library's own.
 import jax.numpy as jnp  # noqa: E402
 
-import jilqr._backward_pass  # noqa: E402
+import jilqr  # noqa: E402
+import jilqr._riccati  # noqa: E402
 
-LIBRARY_BACKWARD_SWEEP = jilqr._backward_pass.backward_sweep
+LIBRARY_BACKWARD_SWEEP = jilqr._riccati.backward_sweep
 
 
 def _float64_sweeps_unrolled_by_1(F, *args, unroll=None, **kwargs):
-    """The solver's backward sweep, unrolled by 1 where the library would choose (unroll None)
+    """`_riccati.backward_sweep`, unrolled by 1 where the library would choose (unroll None)
     and the arithmetic is float64. Float32 keeps the library's factor: there the two programs
     round differently (the paper's float32 acrobot: 56 iterations instead of 55, X 1.3e-2
     apart)."""
@@ -106,8 +107,16 @@ def _float64_sweeps_unrolled_by_1(F, *args, unroll=None, **kwargs):
     return LIBRARY_BACKWARD_SWEEP(F, *args, unroll=unroll, **kwargs)
 
 
+def _sweep_users():
+    """The library's modules that call `backward_sweep` under that name: the solver's backward
+    pass and the adjoint's KKT sweeps (found, so that a new caller is covered too)."""
+    return [m for name, m in sorted(sys.modules.items()) if name.startswith("jilqr.") and name != "jilqr._riccati"
+            and getattr(m, "backward_sweep", None) in (LIBRARY_BACKWARD_SWEEP, _float64_sweeps_unrolled_by_1)]
+
+
 if os.environ.get("JILQR_TEST_UNROLL", "default") == "1":
-    jilqr._backward_pass.backward_sweep = _float64_sweeps_unrolled_by_1
+    for _m in _sweep_users():
+        _m.backward_sweep = _float64_sweeps_unrolled_by_1
 
 settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
@@ -121,19 +130,18 @@ def pytest_report_header(config):
 
 
 @pytest.fixture
-def library_scan_unroll(monkeypatch):
+def unroll_switch(monkeypatch):
     """Within the test, the backward scan unrolls as the library does (8 for m = 1), whatever
     JILQR_TEST_UNROLL says; yields a function that switches to the suite's factor (1 in
     float64). jit caches do not see the factor (it is read while tracing), so the compiled
     programs are cleared at each switch and on exit."""
-    jax.clear_caches()
-    monkeypatch.setattr(jilqr._backward_pass, "backward_sweep", LIBRARY_BACKWARD_SWEEP)
-
-    def suite_unroll():
+    def use(sweep):
         jax.clear_caches()
-        monkeypatch.setattr(jilqr._backward_pass, "backward_sweep", _float64_sweeps_unrolled_by_1)
+        for m in _sweep_users():
+            monkeypatch.setattr(m, "backward_sweep", sweep)
 
-    yield suite_unroll
+    use(LIBRARY_BACKWARD_SWEEP)
+    yield lambda: use(_float64_sweeps_unrolled_by_1)
     jax.clear_caches()
 
 

@@ -299,11 +299,11 @@ def test_two_input_nonlinear_solve_matches_scipy(unicycle_solution):
     assert float(jnp.max(jnp.abs(sol.X[-1] - p["goal"]))) < 0.1
 
 
-def test_the_default_unroll_gives_the_suites_results(library_scan_unroll):
+def test_the_default_unroll_gives_the_suites_results(unroll_switch):
     """`make test` runs the m = 1 backward scan unrolled by 1 in float64 (JILQR_TEST_UNROLL=1,
     tests/conftest.py); users run the library's 8. The two programs give the same solves,
-    bounded solves and implicit gradients bit for bit (the adjoint's KKT sweep unrolls the
-    same way), at a horizon that 8 does not divide. Both sides run here, whatever the
+    bounded solves and implicit gradients bit for bit (the adjoint's KKT sweeps switch
+    too), at a horizon that 8 does not divide. Both sides run here, whatever the
     suite's setting."""
     p = pendulum_params()
     N = 37
@@ -318,7 +318,7 @@ def test_the_default_unroll_gives_the_suites_results(library_scan_unroll):
 
     assert jilqr._riccati.scan_unroll(1, False) == 8  # users' factor, in effect for `default`
     default = results()
-    library_scan_unroll()  # the suite's factor
+    unroll_switch()  # the suite's factor
     one = results()
     assert default[0].status_name == "converged" and int(default[0].iterations) > 3
     assert float(jnp.max(jnp.abs(default[1].U))) == 1.0  # a bound is active
