@@ -6,14 +6,18 @@ DOCS_STAMP := $(VENV)/.installed-docs
 
 .PHONY: venv demo test test-all lint bench docs docs-serve clean
 
-# pip byte-compiles what it installs on one core (19 of its 36 s here); compileall does the
-# same on every core. It skips files that do not compile, as pip does (some packages ship
-# Python 2 examples; none does today), hence the `|| true`. Same .pyc files (8135 of them).
+# The venv is filled by uv (installed first, with the interpreter's own pip): 3 s against
+# pip's 20 s for the same versions. If that path fails (no uv wheel, no pip beside $(PYTHON)),
+# the venv is made again with pip. Nothing is byte-compiled here: compiling all 8135 files
+# took 17.7 s on 2 cores, and `make test` writes the .pyc files of the modules it imports
+# (about 1050) on first import instead (PYTHONDONTWRITEBYTECODE is cleared there).
+UV := $(VENV)/bin/uv
+install = if [ -x $(UV) ]; then $(UV) pip install --python $(PY) $(1); else $(PY) -m pip install $(1); fi
 $(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --upgrade pip
-	$(PY) -m pip install --no-compile -e '.[dev]'
-	$(PY) -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
+	if $(PYTHON) -m venv --without-pip $(VENV) && $(PYTHON) -m pip --python $(PY) install -q uv \
+	    && $(UV) pip install --python $(PY) -e '.[dev]'; then :; else \
+	  echo "make venv: uv failed; installing with pip instead"; rm -rf $(VENV); \
+	  $(PYTHON) -m venv $(VENV) && $(PY) -m pip install -e '.[dev]'; fi
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -40,7 +44,7 @@ export JILQR_TEST_XLA
 JILQR_TEST_UNROLL ?= 1
 export JILQR_TEST_UNROLL
 test: $(STAMP)
-	$(PY) tests/run_suite.py -q -m "not slow" -n 2 --dist loadfile
+	PYTHONDONTWRITEBYTECODE= $(PY) tests/run_suite.py -q -m "not slow" -n 2 --dist loadfile
 
 # ruff (style, pyflakes, import order, bugbear, imports at top level outside cli/) and mypy,
 # both configured in pyproject.toml; zero findings on jilqr/.
@@ -52,13 +56,13 @@ test-all: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) -m pip install -e '.[dev,bench]'
+	$(call install,-e '.[dev,bench]')
 	$(PY) benchmarks/run_all.py
 
 # The documentation site (mkdocs.yml): `make docs` builds site/ with --strict (a warning, a
 # broken link or anchor, fails it); `make docs-serve` serves it on http://127.0.0.1:8000.
 $(DOCS_STAMP): $(STAMP) pyproject.toml
-	$(PY) -m pip install -e '.[dev,docs]'
+	$(call install,-e '.[dev,docs]')
 	touch $(DOCS_STAMP)
 
 docs: $(DOCS_STAMP)
