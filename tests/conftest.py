@@ -24,9 +24,10 @@ compile counter.
   and the adjoint's sweeps: XLA compiles every unrolled copy, and the suite compiles in
   0.79 of the time (docs/design.md, "The test suite"). The float64 results are the default program's bit for bit:
   tests/test_solver.py::test_the_default_unroll_gives_the_suites_results compares the two,
-  float32 keeps the library's factor, and so does every other process (the notebook kernel
-  with the notebooks and the README's example, test_sweep's sharded run, test_faults'
-  killed sweep).
+  and float32 keeps the library's factor. The other processes of the run that compile
+  solves ask for it too (`scan_unroll.PRELUDE`): the notebook kernel with the notebooks and
+  the README's example, test_sweep's sharded run and test_faults' killed sweep; the small
+  subprocess tests (test_api, test_float32, test_sweep_multiprocess) run the library's.
   ``JILQR_TEST_UNROLL=default`` (the default of a plain ``pytest``) runs the library as
   users do.
 - **Compiled programs are freed after each module** (`_release_compiled_programs`). The
@@ -86,37 +87,12 @@ from hypothesis import HealthCheck, settings  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-# The backward scan's unroll factor (see the module docstring). Only this process and the
-# xdist workers that load this file: other processes (the notebook kernel, the subprocess
-# tests) run the library's own.
-import jax.numpy as jnp  # noqa: E402
+# The backward scan's unroll factor (see the module docstring and tests/scan_unroll.py):
+# this process and the xdist workers that load this file.
+import scan_unroll  # noqa: E402
 
-import jilqr  # noqa: E402
-import jilqr._riccati  # noqa: E402
-
-LIBRARY_BACKWARD_SWEEP = jilqr._riccati.backward_sweep
-
-
-def _float64_sweeps_unrolled_by_1(F, *args, unroll=None, **kwargs):
-    """`_riccati.backward_sweep`, unrolled by 1 where the library would choose (unroll None)
-    and the arithmetic is float64. Float32 keeps the library's factor: there the two programs
-    round differently (the paper's float32 acrobot: 56 iterations instead of 55, X 1.3e-2
-    apart)."""
-    if unroll is None and F.dtype == jnp.float64:
-        unroll = 1
-    return LIBRARY_BACKWARD_SWEEP(F, *args, unroll=unroll, **kwargs)
-
-
-def _sweep_users():
-    """The library's modules that call `backward_sweep` under that name: the solver's backward
-    pass and the adjoint's KKT sweeps (found, so that a new caller is covered too)."""
-    return [m for name, m in sorted(sys.modules.items()) if name.startswith("jilqr.") and name != "jilqr._riccati"
-            and getattr(m, "backward_sweep", None) in (LIBRARY_BACKWARD_SWEEP, _float64_sweeps_unrolled_by_1)]
-
-
-if os.environ.get("JILQR_TEST_UNROLL", "default") == "1":
-    for _m in _sweep_users():
-        _m.backward_sweep = _float64_sweeps_unrolled_by_1
+if scan_unroll.requested():
+    scan_unroll.use_suite_factor()
 
 settings.register_profile("ci", derandomize=True, print_blob=True, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
@@ -137,11 +113,11 @@ def unroll_switch(monkeypatch):
     programs are cleared at each switch and on exit."""
     def use(sweep):
         jax.clear_caches()
-        for m in _sweep_users():
+        for m in scan_unroll.sweep_users():
             monkeypatch.setattr(m, "backward_sweep", sweep)
 
-    use(LIBRARY_BACKWARD_SWEEP)
-    yield lambda: use(_float64_sweeps_unrolled_by_1)
+    use(scan_unroll.LIBRARY_BACKWARD_SWEEP)
+    yield lambda: use(scan_unroll.float64_sweeps_unrolled_by_1)
     jax.clear_caches()
 
 

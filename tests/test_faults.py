@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scan_unroll
 from helpers import PENDULUM, pendulum_params
 
 import jilqr
@@ -44,7 +45,7 @@ N_BATCHES = 3
 
 # `jilqr sweep` whose write of batch 1 stops half-way (half its bytes in the temporary
 # file) and hangs, so that the test kills it at a known point of the run.
-HANG_IN_BATCH_1 = textwrap.dedent("""
+HANG_IN_BATCH_1 = scan_unroll.PRELUDE + textwrap.dedent("""
     import io, sys, time
     from jilqr import cli
     from jilqr.sweep import _store

@@ -13,6 +13,7 @@ import pathlib
 import re
 
 import pytest
+import scan_unroll
 
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
@@ -45,9 +46,28 @@ def kernel():
     km = jupyter_client.KernelManager(kernel_name="python3")
     km.start_kernel(env=_kernel_env())
     try:
+        _run_in_kernel(km, UNROLL_SETUP)
         yield km
     finally:
         km.shutdown_kernel(now=True)
+
+
+# The suite's backward-scan unroll factor in the kernel too (JILQR_TEST_UNROLL=1, the
+# Makefile's default; tests/scan_unroll.py): the float64 programs compile faster (this file
+# 72-77 s -> 59-62 s) and give the library's results bit for bit; float32 keeps the library's
+# factor. A module-level patch, so each notebook's `%reset -f` keeps it.
+UNROLL_SETUP = scan_unroll.PRELUDE + "del sys, scan_unroll"
+
+
+def _run_in_kernel(km, code):
+    kc = km.client()
+    kc.start_channels()
+    try:
+        kc.wait_for_ready(timeout=120)
+        reply = kc.execute_interactive(code, timeout=120, output_hook=lambda msg: None)
+        assert reply["content"]["status"] == "ok", reply["content"]
+    finally:
+        kc.stop_channels()
 
 
 def _fresh_start(workdir) -> "nbformat.NotebookNode":

@@ -10,6 +10,7 @@ import textwrap
 import jax
 import numpy as np
 import pytest
+import scan_unroll
 from helpers import PENDULUM, SWEEP_ARGS, SWEEP_BATCH, SWEEP_GRID, SWEEP_OPTS, SWEEP_X0, pendulum_goal, pendulum_params
 
 import jilqr
@@ -26,7 +27,7 @@ def pendulum_error(x):
 
 OPTS, X0, GRID, BATCH, ARGS = SWEEP_OPTS, SWEEP_X0, SWEEP_GRID, SWEEP_BATCH, SWEEP_ARGS
 
-SHARDED_SCRIPT = textwrap.dedent(f"""
+SHARDED_SCRIPT = scan_unroll.PRELUDE + textwrap.dedent(f"""
     import sys
     sys.path.insert(0, {HERE!r})
     import jax
