@@ -203,7 +203,7 @@ def test_gradients_against_finite_differences():
     assert float(opt.stationarity) < 1e-6 and bool(opt.local_minimum) and opt.costate.shape == (N + 1, 6)
 
 
-def test_mpc_vmap_and_float32():
+def test_mpc_vmap_and_float32(solved):
     """The closed loop turns the body to the target; vmapped over start rates; float32."""
     def goal(x, p):
         return 1 - jnp.dot(jnp.asarray(QG, x.dtype), x[:4]) ** 2 + 0.1 * jnp.sum(jnp.abs(x[4:]))
@@ -218,16 +218,14 @@ def test_mpc_vmap_and_float32():
     sols = jax.vmap(lambda x0: jilqr.solve(BODY, x0, jnp.zeros((N, 3)), W, OPTS))(starts)
     one = jilqr.solve(BODY, starts[2], jnp.zeros((N, 3)), W, OPTS)
     np.testing.assert_allclose(np.asarray(sols.U[2]), np.asarray(one.U), atol=1e-10)
-    s32 = jilqr.solve(BODY, jnp.asarray(X0, jnp.float32), jnp.zeros((N, 3), jnp.float32), jnp.float32(W),
-                      jilqr.Options(max_iterations=100))
+    s32 = jilqr.solve(BODY, jnp.asarray(X0, jnp.float32), jnp.zeros((N, 3), jnp.float32), jnp.float32(W), OPTS)
     assert s32.X.dtype == jnp.float32 and s32.status_name == "converged"
     assert np.max(np.abs(np.linalg.norm(np.asarray(s32.X[:, :4]), axis=1) - 1)) < 1e-6
-    # float32 solves the same problem: its optimal inputs agree with float64's (same options)
-    # to float32 accuracy. Measured: max |U32 - U64| 1.1e-6 (15 iterations each); the
-    # tolerance is about 100x that. A different stopping point is much further away: the
-    # float64 solve at tol 1e-10 (OPTS) differs by 1.0e-3.
-    s64 = jilqr.solve(BODY, X0, jnp.zeros((N, 3)), W, jilqr.Options(max_iterations=100))
-    np.testing.assert_allclose(np.asarray(s32.U), np.asarray(s64.U), atol=1e-4)
+    # float32 solves the same problem: its optimal inputs agree with float64's (the same
+    # options, OPTS, the `solved` fixture) to float32 accuracy. Measured: max |U32 - U64|
+    # 1.3e-6 (23 and 18 iterations); the tolerance is about 75x that. A different stopping
+    # point is much further away: the float64 solve at the default tol 1e-4 differs by 1.0e-3.
+    np.testing.assert_allclose(np.asarray(s32.U), np.asarray(solved.U), atol=1e-4)
 
 
 def test_model_correction_in_the_tangent_space():
