@@ -12,7 +12,8 @@ DOCS_STAMP := $(VENV)/.installed-docs
 # took 17.7 s on 2 cores, and `make test` writes the .pyc files of the modules it imports
 # (about 1050) on first import instead (PYTHONDONTWRITEBYTECODE is cleared there).
 UV := $(VENV)/bin/uv
-install = if [ -x $(UV) ]; then $(UV) pip install --python $(PY) $(1); else $(PY) -m pip install $(1); fi
+# uv where the venv has it, else the venv's pip (expanded when a recipe runs, after $(STAMP))
+INSTALL = $(if $(wildcard $(UV)),$(UV) pip install --python $(PY),$(PY) -m pip install)
 $(STAMP): pyproject.toml
 	if $(PYTHON) -m venv --without-pip $(VENV) && $(PYTHON) -m pip --python $(PY) install -q uv \
 	    && $(UV) pip install --python $(PY) -e '.[dev]'; then :; else \
@@ -56,13 +57,13 @@ test-all: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(call install,-e '.[dev,bench]')
+	$(INSTALL) -e '.[dev,bench]'
 	$(PY) benchmarks/run_all.py
 
 # The documentation site (mkdocs.yml): `make docs` builds site/ with --strict (a warning, a
 # broken link or anchor, fails it); `make docs-serve` serves it on http://127.0.0.1:8000.
 $(DOCS_STAMP): $(STAMP) pyproject.toml
-	$(call install,-e '.[dev,docs]')
+	$(INSTALL) -e '.[dev,docs]'
 	touch $(DOCS_STAMP)
 
 docs: $(DOCS_STAMP)
