@@ -3,7 +3,8 @@
 The library unrolls the m = 1 backward scan by 8 for run time (`jilqr._riccati.scan_unroll`),
 and XLA compiles every unrolled copy. ``JILQR_TEST_UNROLL=1`` (the Makefile's default) makes
 the float64 sweeps unroll by 1 in the processes that ask for it: the pytest processes
-(conftest) and the notebook kernel (tests/test_notebooks.py). The float64 results are the
+(conftest), the notebook kernel (tests/test_notebooks.py) and the sweep subprocesses of
+tests/test_sweep.py and tests/test_faults.py. The float64 results are the
 library's bit for bit (tests/test_solver.py::test_the_default_unroll_gives_the_suites_results);
 float32 keeps the library's factor, because there the two programs round differently.
 
