@@ -16,6 +16,7 @@ from helpers import PENDULUM, SWEEP_ARGS, SWEEP_BATCH, SWEEP_GRID, SWEEP_OPTS, S
 import jilqr
 from jilqr import sweep
 from jilqr.cli import sweep as sweep_cli
+from jilqr.sweep import _run
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -91,6 +92,8 @@ def test_batched_equals_per_seed(reference):
     assert result.stats.steps.shape == (2, 2, 4)
     assert result.computed == tuple(range(6))
     assert result.stats.reached.all()
+    # one program per batch size (jilqr/sweep/_run.py): 16 tasks in batches of 3, the last of 1
+    assert _run._run_batch._cache_size() == 2
     for k, noise in enumerate(GRID["noise_stds"]):
         for i, init in enumerate(GRID["inits"]):
             for j, seed in enumerate(GRID["seeds"]):

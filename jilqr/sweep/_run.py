@@ -5,7 +5,10 @@ The grid (`SweepPlan`) is flattened noise-major into tasks, the tasks are cut in
 of `batch`, and each batch (`run_batch`, `compile_batch`) is one jitted, vmapped call whose
 output is a small `SeedStats` per seed: the padded per-step logs are reduced inside the
 jitted function and never reach the host. Noise stds, initial guesses and seeds are
-traced, so a whole sweep compiles once.
+traced, so a whole sweep compiles once per batch size: once when ``batch`` divides the
+number of tasks, and once more for a shorter last batch otherwise (choose ``batch`` to
+divide it to compile once). The short batch is not padded to the full size (only to a
+multiple of the device count, below): its closed loops are the grid's alone.
 
 Seed ``s`` draws its input noise from ``jax.random.PRNGKey(s)`` (exactly as
 ``jilqr swingup --seed s``), and the same seed sees the same noise sequence, scaled, at
