@@ -8,15 +8,18 @@ DOCS_STAMP := $(VENV)/.installed-docs
 
 # The venv is filled by uv (installed first, with the interpreter's own pip), pip included for
 # the venv's users: `make venv` 5.3 s against pip's 36.1 s, the same versions. If that path
-# fails (no uv wheel, no pip beside $(PYTHON)), the venv is made again with pip. Nothing is byte-compiled here: compiling all 8135 files
-# took 17.7 s on 2 cores, and `make test` writes the .pyc files of the modules it imports
-# (about 1050) on first import instead (PYTHONDONTWRITEBYTECODE is cleared there).
+# fails (no uv wheel, no pip beside $(PYTHON)), the venv is made again with pip. Nothing is
+# byte-compiled here: compiling all 8135 files took 17.7 s on 2 cores, and `make test` writes
+# the .pyc files of the modules it imports (about 1050) on first import instead
+# (PYTHONDONTWRITEBYTECODE is cleared there).
 UV := $(VENV)/bin/uv
-# uv where the venv has it, else the venv's pip (expanded when a recipe runs, after $(STAMP))
-INSTALL = $(if $(wildcard $(UV)),$(UV) pip install --python $(PY),$(PY) -m pip install)
+UV_INSTALL := $(UV) pip install --python $(PY)
+# uv where the venv has it, else the venv's pip. Expanded when a recipe runs, after $(STAMP);
+# $(STAMP)'s own recipe names uv directly, because uv does not exist yet when it expands.
+INSTALL = $(if $(wildcard $(UV)),$(UV_INSTALL),$(PY) -m pip install)
 $(STAMP): pyproject.toml
 	if $(PYTHON) -m venv --without-pip $(VENV) && $(PYTHON) -m pip --python $(PY) install -q uv \
-	    && $(UV) pip install --python $(PY) pip -e '.[dev]'; then :; else \
+	    && $(UV_INSTALL) pip -e '.[dev]'; then :; else \
 	  echo "make venv: uv failed; installing with pip instead"; rm -rf $(VENV); \
 	  $(PYTHON) -m venv $(VENV) && $(PY) -m pip install -e '.[dev]'; fi
 	touch $(STAMP)

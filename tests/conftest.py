@@ -113,8 +113,7 @@ def unroll_switch(monkeypatch):
     programs are cleared at each switch and on exit."""
     def use(sweep):
         jax.clear_caches()
-        for m in scan_unroll.sweep_users():
-            monkeypatch.setattr(m, "backward_sweep", sweep)
+        scan_unroll.set_sweep(sweep, monkeypatch.setattr)
 
     use(scan_unroll.LIBRARY_BACKWARD_SWEEP)
     yield lambda: use(scan_unroll.float64_sweeps_unrolled_by_1)

@@ -45,12 +45,18 @@ def requested() -> bool:
     return os.environ.get("JILQR_TEST_UNROLL", "default") == "1"
 
 
-def use_suite_factor():
-    """Switch every caller of `backward_sweep` to the suite's factor (1 in float64)."""
+def set_sweep(sweep, setter=setattr):
+    """Make every caller of `backward_sweep` call `sweep` (`setter`: e.g. a monkeypatch's,
+    so that a test's switch is undone after it)."""
     users = sweep_users()
     assert users, "no jilqr module calls _riccati.backward_sweep: the unroll switch would do nothing"
     for m in users:
-        m.backward_sweep = float64_sweeps_unrolled_by_1
+        setter(m, "backward_sweep", sweep)
+
+
+def use_suite_factor():
+    """Switch every caller of `backward_sweep` to the suite's factor (1 in float64)."""
+    set_sweep(float64_sweeps_unrolled_by_1)
 
 
 # The first lines of a script run in another process (the notebook kernel, the sweep
