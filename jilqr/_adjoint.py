@@ -201,6 +201,16 @@ def implicit_solution(primal: Callable, tangent: Callable, problem: Problem, x0,
     return primal(x0, warm, params, bounds, t0)
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _tangent_program(tangent: Callable, problem: Problem, sol, x0, params, x0_dot, params_dot, bounds, bounds_dot,
+                     t0):
+    """``tangent(problem, sol, ...)`` as one jitted program. Under an outer `jax.jit` it is
+    inlined; in an eager `jax.grad` or `jax.jvp` it is what keeps the tangent rule from running
+    op by op (a constrained tangent's dense KKT assembly, a manifold's charts), each operation
+    compiled on its own: one program instead of a few hundred (docs/design.md)."""
+    return tangent(problem, sol, x0, params, x0_dot, params_dot, bounds, bounds_dot, t0)
+
+
 @implicit_solution.defjvp
 def _implicit_solution_jvp(primal, tangent, problem, primals, tangents):
     x0, warm, params, bounds, t0 = primals
@@ -209,6 +219,7 @@ def _implicit_solution_jvp(primal, tangent, problem, primals, tangents):
     # differentiate them once more (second order), `_first_order_only` sees a tangent and
     # raises, instead of differentiating the while loop or mixing rules silently.
     sol = _first_order_only(primal, (x0, warm, params, bounds, t0))
-    X_dot, U_dot, cost_dot = tangent(problem, sol, x0, params, x0_dot, params_dot, bounds, bounds_dot, t0)
+    X_dot, U_dot, cost_dot = _tangent_program(tangent, problem, sol, x0, params, x0_dot, params_dot, bounds,
+                                              bounds_dot, t0)
     sol_dot = jax.tree.map(_zero_tangent, sol)._replace(X=X_dot, U=U_dot, cost=cost_dot)
     return sol, sol_dot

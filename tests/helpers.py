@@ -3,6 +3,8 @@ acrobot model, a two-input unicycle, and reference rollouts / Riccati gains."""
 
 from __future__ import annotations
 
+import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +17,25 @@ from jilqr.manifolds import Euclidean, Product, UnitQuaternion, quaternion_exp, 
 # parallel backward pass, against 2 s and 7 s jitted (measured on the 2-core machine).
 derivatives = jax.jit(jilqr.parts.derivatives, static_argnums=0)
 backward_pass = jax.jit(jilqr.parts.backward_pass, static_argnames=("general", "qp", "unroll", "method"))
+
+
+
+
+def compiled_programs(fn, *args):
+    """``(fn(*args), names)``: the names of the XLA programs compiled during the call, from
+    `jax.log_compiles` ("Finished XLA compilation of jit(name) ...")."""
+    messages = []
+    handler = logging.Handler()
+    handler.emit = lambda record: messages.append(record.getMessage())
+    logger = logging.getLogger("jax")
+    logger.addHandler(handler)
+    try:
+        with jax.log_compiles():
+            out = jax.block_until_ready(fn(*args))
+    finally:
+        logger.removeHandler(handler)
+    prefix = "Finished XLA compilation of "
+    return out, [s[len(prefix):].split(" in ")[0] for s in messages if s.startswith(prefix)]
 
 
 # ----------------------------------------------------------------------------- LQ problem

@@ -5,13 +5,12 @@ Compilation dominates the run time of this file, so every test reuses a few comp
 problems: one LQ shape, one pendulum horizon, one acrobot horizon.
 """
 
-import logging
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import LQ, PENDULUM, lq_kkt_solution, pendulum_params, random_lq
+from helpers import LQ, PENDULUM, compiled_programs, lq_kkt_solution, pendulum_params, random_lq
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -379,26 +378,18 @@ def test_mpc_closed_loop_gradient_vs_finite_differences():
 def test_a_gradient_reuses_the_compiled_solve():
     """`jax.grad` after a solve compiles the tangent's programs, not the solve once more: the
     primal runs through a `custom_jvp` call that `jax.linearize` evaluates as it is (a bare
-    `jit` call would be partially evaluated, traced anew and compiled a second time). A
-    horizon that no other test of this file uses, so that the tangent does compile here."""
+    `jit` call would be partially evaluated, traced anew and compiled a second time). The
+    tangent rule itself is one jitted program (`_tangent_program`, jilqr/_adjoint.py), not
+    its operations one by one. A horizon that no other test of this file uses, so that the
+    tangent does compile here."""
     n, m, N = 3, 2, 4
     rng = np.random.default_rng(7)
     p = jax.tree.map(jnp.asarray, random_lq(rng, n, m))
     x0, U0 = jnp.asarray(rng.normal(size=n)), jnp.zeros((N, m))
     jilqr.solve(LQ, x0, U0, p, LQ_OPTS)
-    messages = []
-    handler = logging.Handler()
-    handler.emit = lambda record: messages.append(record.getMessage())
-    logger = logging.getLogger("jax")
-    logger.addHandler(handler)
-    try:
-        with jax.log_compiles():
-            jax.grad(lambda x0: jilqr.solve(LQ, x0, U0, p, LQ_OPTS).cost)(x0)
-    finally:
-        logger.removeHandler(handler)
-    compiled = [s for s in messages if s.startswith("Finished XLA compilation of")]
-    assert any("solution_tangent" in s for s in compiled), messages
-    assert not any("jit(_solve)" in s for s in compiled), compiled
+    _, compiled = compiled_programs(jax.grad(lambda x0: jilqr.solve(LQ, x0, U0, p, LQ_OPTS).cost), x0)
+    assert "jit(_tangent_program)" in compiled, compiled
+    assert "jit(_solve)" not in compiled, compiled
 
 
 # ----------------------------------------------------------------------------- unsupported

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import PENDULUM, pendulum_params
+from helpers import PENDULUM, compiled_programs, pendulum_params
 
 import jilqr
 from jilqr.systems import acrobot
@@ -458,7 +458,12 @@ def test_gradient_lq_equals_dense_kkt_and_fd(tight):
     x0 = jnp.asarray(X0_LQ)
     dx = jnp.array([0.3, -0.2, 0.1])
     dg = jnp.array([0.05, -0.02])
-    _, U_dot = jax.jvp(U_of, (x0, jnp.zeros(2)), (dx, dg))
+    (_, U_dot), compiled = compiled_programs(jax.jvp, U_of, (x0, jnp.zeros(2)), (dx, dg))
+    # the tangent rule (a dense KKT assembly and solve) runs as one jitted program, not op by
+    # op. Measured: 18 programs (the rule, and one-operation programs: the shifted g, the
+    # zero tangents of the solution's other fields), against 293 before jilqr/_adjoint.py's
+    # `_tangent_program`, when every operation of the rule compiled on its own
+    assert compiled.count("jit(_tangent_program)") == 1 and len(compiled) <= 30, compiled
     # reference: the dense QP with the same active set, differentiated by finite differences
     # (it is linear in x0 and g, so the difference quotient is exact up to round-off)
     sol = jilqr.solve(LQ_PROBLEM, x0, U0, p, tight)
