@@ -123,21 +123,39 @@ def unroll_switch(monkeypatch):
 # ----------------------------------------------------------------------------- memory maps
 
 
+# A process may hold at most vm.max_map_count (65530) memory mappings; the fullest module
+# (tests/test_manifolds.py) adds about 25 300. Below this count the caches are kept.
+_MAPPINGS_KEPT = 16384
+
+
+def _mappings() -> int:
+    """The number of this process's memory mappings, or a large number where /proc has none."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return sys.maxsize
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-    """Free every compiled program after each test module (`jax.clear_caches`).
+    """Free every compiled program after a test module (`jax.clear_caches`) once the process
+    holds more than `_MAPPINGS_KEPT` memory mappings.
 
     Each XLA CPU executable holds about 18 memory mappings for as long as a jit cache keeps
     it, and a process may hold at most ``vm.max_map_count`` (65530) of them. A long-lived
     xdist worker that compiled a few thousand programs reached that limit, and XLA's
     compiler then crashed the worker (``Segmentation fault`` in ``backend_compile_and_load``,
     after ``LLVM compilation error: Cannot allocate memory``). tests/test_manifolds.py alone
-    leaves 25 277 mappings. Recompiling the same program gives the same executable, so no
-    number depends on this.
+    leaves 25 277 mappings, so a module starts with fewer than 16384 and ends with fewer than
+    about 42 000. Below that, the next module reuses what this one compiled and traced (the
+    small programs of eager operations, above all). Recompiling the same program gives the
+    same executable, so no number depends on this.
     """
     yield
-    jax.clear_caches()
-    gc.collect()
+    if _mappings() > _MAPPINGS_KEPT:
+        jax.clear_caches()
+        gc.collect()
 
 
 # ----------------------------------------------------------------------------- compile counts

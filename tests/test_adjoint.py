@@ -380,14 +380,16 @@ def test_a_gradient_reuses_the_compiled_solve():
     primal runs through a `custom_jvp` call that `jax.linearize` evaluates as it is (a bare
     `jit` call would be partially evaluated, traced anew and compiled a second time). The
     tangent rule itself is one jitted program (`_tangent_program`, jilqr/_adjoint.py), not
-    its operations one by one. A horizon that no other test of this file uses, so that the
+    its operations one by one. A problem of its own (a new dynamics function: no other test
+    can have compiled it, in this module or an earlier one of the process), so that the
     tangent does compile here."""
     n, m, N = 3, 2, 4
     rng = np.random.default_rng(7)
     p = jax.tree.map(jnp.asarray, random_lq(rng, n, m))
     x0, U0 = jnp.asarray(rng.normal(size=n)), jnp.zeros((N, m))
-    jilqr.solve(LQ, x0, U0, p, LQ_OPTS)
-    _, compiled = compiled_programs(jax.grad(lambda x0: jilqr.solve(LQ, x0, U0, p, LQ_OPTS).cost), x0)
+    problem = jilqr.Problem(lambda x, u, p: LQ.dynamics(x, u, p), LQ.running_cost, LQ.final_cost)
+    jilqr.solve(problem, x0, U0, p, LQ_OPTS)
+    _, compiled = compiled_programs(jax.grad(lambda x0: jilqr.solve(problem, x0, U0, p, LQ_OPTS).cost), x0)
     assert "jit(_tangent_program)" in compiled, compiled
     assert "jit(_solve)" not in compiled, compiled
 

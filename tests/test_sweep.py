@@ -60,11 +60,13 @@ def sharded_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """An uninterrupted sweep into a fresh directory."""
+    """An uninterrupted sweep into a fresh directory: (the directory, its result, the number of
+    `_run_batch` programs it compiled)."""
     out = str(tmp_path_factory.mktemp("reference"))
+    programs_before = _run._run_batch._cache_size()  # an earlier module of this process may have compiled some
     result = sweep.sweep_to_dir(out, ARGS, PENDULUM, X0, pendulum_params(), options=OPTS, batch=BATCH,
                                 progress=False, **GRID)
-    return out, result
+    return out, result, _run._run_batch._cache_size() - programs_before
 
 
 def assert_stats_equal(a, b):
@@ -88,12 +90,12 @@ def test_plan_and_wilson():
 
 
 def test_batched_equals_per_seed(reference):
-    _, result = reference
+    _, result, programs = reference
     assert result.stats.steps.shape == (2, 2, 4)
     assert result.computed == tuple(range(6))
     assert result.stats.reached.all()
     # one program per batch size (jilqr/sweep/_run.py): 16 tasks in batches of 3, the last of 1
-    assert _run._run_batch._cache_size() == 2
+    assert programs == 2
     for k, noise in enumerate(GRID["noise_stds"]):
         for i, init in enumerate(GRID["inits"]):
             for j, seed in enumerate(GRID["seeds"]):
@@ -116,7 +118,7 @@ def test_batched_equals_per_seed(reference):
 
 
 def test_resume_after_interrupt(reference, tmp_path):
-    ref_dir, ref = reference
+    ref_dir, ref, _ = reference
     out = str(tmp_path / "sweep")
 
     def interrupt_after_second(b):
@@ -150,7 +152,7 @@ def test_resume_after_interrupt(reference, tmp_path):
 
 
 def test_mismatched_arguments_raise(reference, tmp_path):
-    ref_dir, _ = reference
+    ref_dir, _, _ = reference
     with pytest.raises(sweep.SweepDirError, match=r"plan.seeds: stored \[0, 1, 2, 3\], given \[0, 1, 2\]"):
         sweep.sweep_to_dir(ref_dir, ARGS, PENDULUM, X0, pendulum_params(), options=OPTS, batch=BATCH,
                            progress=False, **dict(GRID, seeds=(0, 1, 2)))
@@ -181,7 +183,7 @@ def cli_args(argv):
 
 
 def test_report_files(reference, tmp_path):
-    _, result = reference
+    _, result, _ = reference
     out = str(tmp_path)
     rows, md = sweep.write_report(out, result, ARGS)
     assert len(rows) == 4 and rows[0]["success_rate"] == 1.0 and "| 0.3 | sine | 4 | 4 |" in md
@@ -196,7 +198,7 @@ def test_report_files(reference, tmp_path):
 
 
 def test_sharded_equals_single_device(reference, sharded_run):
-    _, result = reference
+    _, result, _ = reference
     proc, path = sharded_run
     log, _ = proc.communicate(timeout=240)
     assert proc.returncode == 0, log
