@@ -30,7 +30,8 @@ compile counter.
   subprocess tests (test_api, test_float32, test_sweep_multiprocess) run the library's.
   ``JILQR_TEST_UNROLL=default`` (the default of a plain ``pytest``) runs the library as
   users do.
-- **Compiled programs are freed after each module** (`_release_compiled_programs`). The
+- **Compiled programs are freed after a module once a worker holds 16384 memory
+  mappings** (`_release_compiled_programs`); below that, the next module reuses them. The
   worker crashes of earlier runs (``Segmentation fault`` or ``Aborted`` inside XLA's
   compiler, or inside the cache's (de)serialization, at different tests each run) were the
   per-process limit on memory mappings: see the fixture. `make test` (tests/run_suite.py)
