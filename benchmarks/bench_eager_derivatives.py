@@ -67,6 +67,36 @@ def cases():
     return {"constrained_jvp": (constrained_jvp, xu, inputs), "quadrotor_grad": (jax.grad(cost), xq, cost)}
 
 
+def report_section(result: dict, before: dict | None = None) -> str:
+    """The RESULTS.md section for `result` (this script's JSON), beside `before` (the same
+    script run on an earlier commit) when given."""
+    lines = ["## Eager derivatives", "",
+             "`python benchmarks/bench_eager_derivatives.py` (writes "
+             "`benchmarks/results/bench_eager_derivatives.json`), float64: a derivative of a solve taken "
+             "without `jax.jit` around it, against the same derivative jitted (timed round-robin). The first "
+             "call comes after the primal solve has compiled.", ""]
+    head = "| derivative | first eager call | eager, each | jitted, each | eager / jit |"
+    rule = "|---|---:|---:|---:|---:|"
+    if before:
+        head += " before: first eager call | before: eager, each |"
+        rule += "---:|---:|"
+    lines += [head, rule]
+    for name in ("constrained_jvp", "quadrotor_grad"):
+        r = result[name]
+        row = (f"| {name} | {r['first_eager_call_s']:.2f} s | {r['eager_ms']:.1f} ms | {r['jit_ms']:.1f} ms "
+               f"| {r['eager_over_jit']:.2f} |")
+        if before:
+            b = before[name]
+            row += f" {b['first_eager_call_s']:.2f} s | {b['eager_ms']:.1f} ms |"
+        lines.append(row)
+    if before:
+        lines += ["", "'before': the same script on commit 2db0af9 "
+                  "(`benchmarks/results/bench_eager_derivatives_before_2db0af9.json`), when the implicit "
+                  "rule's operations ran one by one in an eager derivative; the rule is now one jitted program "
+                  "(`_tangent_program`, jilqr/_adjoint.py)."]
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7)

@@ -343,6 +343,15 @@ def write_report(R, path):
         if plant_json.exists():  # `python benchmarks/mujoco_c_plant.py --out benchmarks/results/mujoco_c_plant.json`
             with open(plant_json) as f:
                 w(bench_mjx.plant_section(json.load(f)))
+    eager_json = RESULTS_DIR / "bench_eager_derivatives.json"
+    if eager_json.exists():  # `python benchmarks/bench_eager_derivatives.py`
+        import bench_eager_derivatives
+
+        before_json = RESULTS_DIR / "bench_eager_derivatives_before_2db0af9.json"
+        with open(eager_json) as f:
+            eager = json.load(f)
+        before = json.loads(before_json.read_text()) if before_json.exists() else None
+        w(bench_eager_derivatives.report_section(eager, before))
     w("## GPU")
     w("")
     gpu = R.get("gpu")
