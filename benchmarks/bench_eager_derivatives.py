@@ -29,25 +29,16 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 from _harness import machine_info, round_robin, write_result  # noqa: E402
+from fingerprint import obstacle_unicycle  # noqa: E402
 
 import jilqr  # noqa: E402
-from jilqr.systems import quadrotor, unicycle  # noqa: E402
+from jilqr.systems import quadrotor  # noqa: E402
 
 
 def cases():
     """{name: (the derivative, its argument, the primal solve at that argument)}."""
-    Pu = unicycle.default_params(jnp.float64)
-
-    def obstacle(x, u, p):
-        return jnp.stack([0.25 - jnp.sum((x[:2] - jnp.asarray([-1.0, -0.5])) ** 2)])
-
-    def final_eq(x, p):
-        return x[:2]
-
-    cons = jilqr.Problem(unicycle.PROBLEM.dynamics, unicycle.PROBLEM.running_cost, unicycle.PROBLEM.final_cost,
-                         inequality=obstacle, final_equality=final_eq)
+    cons, xu, Pu = obstacle_unicycle(jilqr)
     opts_c = jilqr.Options(max_iterations=100)
-    xu = jnp.asarray([-2.0, -1.0, 0.3])
     Uu = jnp.zeros((30, 2))
 
     def inputs(x0):
@@ -65,6 +56,10 @@ def cases():
         return jilqr.solve(quadrotor.PROBLEM, x0, Uq, Pq, opts_q).cost
 
     return {"constrained_jvp": (constrained_jvp, xu, inputs), "quadrotor_grad": (jax.grad(cost), xq, cost)}
+
+
+# The same script's JSON from commit 2db0af9, before the tangent rule was one jitted program.
+BEFORE_JSON = "bench_eager_derivatives_before_2db0af9.json"
 
 
 def report_section(result: dict, before: dict | None = None) -> str:
@@ -91,7 +86,7 @@ def report_section(result: dict, before: dict | None = None) -> str:
         lines.append(row)
     if before:
         lines += ["", "'before': the same script on commit 2db0af9 "
-                  "(`benchmarks/results/bench_eager_derivatives_before_2db0af9.json`), when the implicit "
+                  f"(`benchmarks/results/{BEFORE_JSON}`), when the implicit "
                   "rule's operations ran one by one in an eager derivative; the rule is now one jitted program "
                   "(`_tangent_program`, jilqr/_adjoint.py)."]
     return "\n".join(lines) + "\n"

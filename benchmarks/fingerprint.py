@@ -38,13 +38,31 @@ def _api(jl):
     return mpc, plant_kw, run_batch
 
 
+def obstacle_unicycle(jl):
+    """(problem, x0, params): the unicycle of package `jl` around a round obstacle, with its
+    final position held at the origin (an inequality and a final equality), from (-2, -1, 0.3).
+    Also benchmarks/bench_eager_derivatives.py's constrained case."""
+    import jax.numpy as jnp
+
+    unicycle = importlib.import_module(jl.__name__ + ".systems.unicycle")
+
+    def obstacle(x, u, p):
+        return jnp.stack([0.25 - jnp.sum((x[:2] - jnp.asarray([-1.0, -0.5])) ** 2)])
+
+    def final_eq(x, p):
+        return x[:2]
+
+    problem = jl.Problem(unicycle.PROBLEM.dynamics, unicycle.PROBLEM.running_cost, unicycle.PROBLEM.final_cost,
+                         inequality=obstacle, final_equality=final_eq)
+    return problem, jnp.asarray([-2.0, -1.0, 0.3], jnp.float64), unicycle.default_params(jnp.float64)
+
+
 def scenarios(jl):
     import jax
     import jax.numpy as jnp
 
     from_systems = importlib.import_module(jl.__name__ + ".systems")
-    acrobot, unicycle, pendulum, cartpole = (from_systems.acrobot, from_systems.unicycle,
-                                             from_systems.pendulum, from_systems.cartpole)
+    acrobot, pendulum, cartpole = from_systems.acrobot, from_systems.pendulum, from_systems.cartpole
     mpc, plant_kw, run_batch = _api(jl)
     out = {}
 
@@ -75,17 +93,7 @@ def scenarios(jl):
     put("cartpole_parallel", jl.solve(cartpole.PROBLEM, xc, Uc, Pc,
                                       jl.Options(max_iterations=60, backward_pass="parallel")))
     # augmented Lagrangian: a unicycle with an obstacle and a final equality, plus bounds
-    Pu = unicycle.default_params(f64)
-    xu = jnp.asarray([-2.0, -1.0, 0.3], f64)
-
-    def obstacle(x, u, p):
-        return jnp.stack([0.25 - jnp.sum((x[:2] - jnp.asarray([-1.0, -0.5])) ** 2)])
-
-    def final_eq(x, p):
-        return x[:2]
-
-    cons = jl.Problem(unicycle.PROBLEM.dynamics, unicycle.PROBLEM.running_cost, unicycle.PROBLEM.final_cost,
-                      inequality=obstacle, final_equality=final_eq)
+    cons, xu, Pu = obstacle_unicycle(jl)
     put("unicycle_al", jl.solve(cons, xu, jnp.zeros((60, 2), f64), Pu, jl.Options(max_iterations=100),
                                 bounds=(-2.0, 2.0)))
     # gradients: implicit and unrolled, in x0 and a parameter

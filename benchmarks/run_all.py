@@ -347,11 +347,9 @@ def write_report(R, path):
     if eager_json.exists():  # `python benchmarks/bench_eager_derivatives.py`
         import bench_eager_derivatives
 
-        before_json = RESULTS_DIR / "bench_eager_derivatives_before_2db0af9.json"
-        with open(eager_json) as f:
-            eager = json.load(f)
+        before_json = RESULTS_DIR / bench_eager_derivatives.BEFORE_JSON
         before = json.loads(before_json.read_text()) if before_json.exists() else None
-        w(bench_eager_derivatives.report_section(eager, before))
+        w(bench_eager_derivatives.report_section(json.loads(eager_json.read_text()), before))
     w("## GPU")
     w("")
     gpu = R.get("gpu")

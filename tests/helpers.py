@@ -19,8 +19,6 @@ derivatives = jax.jit(jilqr.parts.derivatives, static_argnums=0)
 backward_pass = jax.jit(jilqr.parts.backward_pass, static_argnames=("general", "qp", "unroll", "method"))
 
 
-
-
 def compiled_programs(fn, *args):
     """``(fn(*args), names)``: the names of the XLA programs compiled during the call, from
     `jax.log_compiles` ("Finished XLA compilation of jit(name) ...")."""

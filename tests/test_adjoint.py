@@ -5,7 +5,6 @@ Compilation dominates the run time of this file, so every test reuses a few comp
 problems: one LQ shape, one pendulum horizon, one acrobot horizon.
 """
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
