@@ -242,10 +242,16 @@ def single_shooting_cost(problem, x0, U, params):
 
 
 def python_rollout(dynamics, x0, U, params):
-    X = [x0]
-    for u in U:
-        X.append(dynamics(X[-1], u, params))
-    return jnp.stack(X)
+    """The states of a Python loop over `dynamics` (not jilqr.rollout, not a `lax.scan`).
+
+    Each step is one jitted call: eagerly, every operation of the dynamics compiled a
+    program of its own, and `jnp.stack` of N + 1 states compiled one more (1.3 s for the
+    acrobot's 1001)."""
+    step = jax.jit(dynamics)
+    X = [jnp.asarray(x0)]
+    for u in np.asarray(U):
+        X.append(step(X[-1], u, params))
+    return jnp.asarray(np.stack([np.asarray(x) for x in X]))
 
 
 def riccati_gains(problem, X, U, params):

@@ -73,13 +73,14 @@ def test_energy_is_conserved_under_fine_rk4():
 
         return jax.lax.scan(body, x0, None, length=2000)[1]
 
-    X = simulate(x0)
-    E = jax.vmap(lambda x: helpers.acrobot_lagrangian_energy(x, mp))(X)
-    E0 = helpers.acrobot_lagrangian_energy(x0, mp)
-    drift = float(jnp.max(jnp.abs(E - E0)) / jnp.abs(E0))
+    X = np.asarray(simulate(x0))
+    # jitted: eagerly, each operation of the energy would compile on its own
+    E = np.asarray(jax.jit(jax.vmap(lambda x: helpers.acrobot_lagrangian_energy(x, mp)))(X))
+    E0 = float(jax.jit(helpers.acrobot_lagrangian_energy)(x0, mp))
+    drift = float(np.max(np.abs(E - E0)) / abs(E0))
     print(f"RK4 energy drift over 2 s: {drift:.2e}")
     assert drift < 1e-10
-    assert float(jnp.max(jnp.abs(X[:, 2:]))) > 2.0  # it did move
+    assert float(np.max(np.abs(X[:, 2:]))) > 2.0  # it did move
 
 
 # --------------------------------------------------------------------------- jilqr.parts.derivatives vs FD
@@ -182,9 +183,9 @@ def test_energy_drift_is_first_order_in_dt():
     def drift(dt):
         p = P._replace(model=P.model._replace(dt=jnp.asarray(dt)))
         steps = int(round(1.0 / dt))
-        X, _ = jilqr.rollout(acrobot.SMOOTH_ABS, x0, jnp.zeros((steps, 1)), p)
-        E = jax.vmap(lambda x: acrobot.energy(x, P.model))(X)
-        return float(jnp.max(jnp.abs(E - E[0]) / jnp.abs(E[0])))
+        X, _ = jilqr.rollout(acrobot.SMOOTH_ABS, x0, np.zeros((steps, 1)), p)
+        E = np.asarray(jax.jit(jax.vmap(lambda x: acrobot.energy(x, P.model)))(X))
+        return float(np.max(np.abs(E - E[0]) / np.abs(E[0])))
 
     d1, d2 = drift(0.005), drift(0.0025)
     assert d1 < 0.03  # relative drift O(dt): about 1.7% over 1 s at dt = 0.005

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 import scipy.optimize
 from helpers import LQ, PENDULUM, pendulum_params, random_lq
+from helpers import backward_pass as jit_backward_pass
+from helpers import derivatives as jit_derivatives
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,6 +22,7 @@ import jilqr
 from jilqr.parts import backward_pass, box_qp
 
 TIGHT = jilqr.Options(tol=1e-13, max_iterations=100)
+jit_box_qp = jax.jit(box_qp)  # eagerly, each operation outside its while loop compiles on its own
 
 
 def lq_single_shooting(p, x0, N):
@@ -73,7 +76,7 @@ def test_box_qp_matches_bvls(seed, m):
     lo = -rng.uniform(0.0, 1.0, m)
     hi = rng.uniform(0.0, 1.0, m)
     lo[0] = -np.inf  # one free side
-    x = box_qp(jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi), jnp.zeros(m))
+    x = jit_box_qp(H, g, lo, hi, np.zeros(m))
     ref = dense_box_qp(H, g, np.where(np.isinf(lo), -1e300, lo), hi)
     assert bool(x.ok)
     np.testing.assert_allclose(np.asarray(x.x), ref, atol=1e-9)
@@ -82,7 +85,7 @@ def test_box_qp_matches_bvls(seed, m):
 
 def test_box_qp_reports_indefinite_hessian():
     H = jnp.asarray([[1.0, 0.0], [0.0, -1.0]])
-    r = box_qp(H, jnp.asarray([1.0, 1.0]), -jnp.ones(2) * 10, jnp.ones(2) * 10, jnp.zeros(2))
+    r = jit_box_qp(H, np.ones(2), -np.ones(2) * 10, np.ones(2) * 10, np.zeros(2))
     assert not bool(r.ok)
 
 
@@ -91,17 +94,17 @@ def test_box_qp_reports_indefinite_hessian():
 
 def _pendulum_derivs(N=40):
     p = pendulum_params()
-    U = 0.5 * jnp.sin(jnp.arange(N) / 5.0)[:, None]
-    X, _ = jilqr.rollout(PENDULUM, jnp.zeros(2), U, p)
-    return jilqr.parts.derivatives(PENDULUM, X, U, p), U
+    U = 0.5 * np.sin(np.arange(N) / 5.0)[:, None]
+    X, _ = jilqr.rollout(PENDULUM, np.zeros(2), U, p)
+    return jit_derivatives(PENDULUM, X, U, p), U
 
 
 @pytest.mark.parametrize("mu", [0.0, 0.3])
 def test_scalar_and_general_bounded_paths_agree(mu):
     d, U = _pendulum_derivs()
     bounds = (-0.6 - U, 0.6 - U)  # limits of du for |u| <= 0.6
-    a = backward_pass(d, mu, bounds=bounds)
-    b = backward_pass(d, mu, bounds=bounds, general=True)
+    a = jit_backward_pass(d, mu, bounds=bounds)
+    b = jit_backward_pass(d, mu, bounds=bounds, general=True)
     assert bool(a.ok) and bool(b.ok)
     clamped = np.asarray((a.k <= bounds[0]) | (a.k >= bounds[1]))
     assert clamped.sum() > 3  # the test exercises active bounds
@@ -113,9 +116,9 @@ def test_scalar_and_general_bounded_paths_agree(mu):
 
 def test_infinite_bounds_equal_unbounded():
     d, _ = _pendulum_derivs()
-    inf = jnp.full((40, 1), jnp.inf)
-    a = backward_pass(d, 0.0, bounds=(-inf, inf), general=True)
-    b = backward_pass(d, 0.0)
+    inf = np.full((40, 1), np.inf)
+    a = jit_backward_pass(d, 0.0, bounds=(-inf, inf), general=True)
+    b = jit_backward_pass(d, 0.0)
     for x, y in zip(a, b):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-11, rtol=1e-11)
 

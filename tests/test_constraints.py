@@ -401,32 +401,43 @@ def test_gauss_newton_penalty_curvature():
     from jilqr._augmented_lagrangian import ALParams, augmented, initial_multipliers
     LAM, RHO = 0.5, 2.0  # every multiplier estimate and every penalty
     full, gn = augmented(PM), augmented(PM, "gauss-newton")
-    lam, _ = initial_multipliers(PM, jnp.zeros((N_PM + 1, 4)), jnp.zeros((N_PM, 2)), PM_PARAMS)
-    lam = jax.tree.map(lambda a: jnp.full_like(a, LAM), lam)
-    rho = jax.tree.map(lambda a: jnp.full_like(a, RHO), lam)
-    P = ALParams(PM_PARAMS, jnp.asarray(0, jnp.int32), lam, rho)
     # inside the obstacle, and the second input beyond its lower bound: 2 of 5 rows active
-    x, u, t = jnp.array([1.1, 0.2, 0.4, -0.2]), jnp.array([0.5, -3.2]), 3
-    z = jnp.concatenate([x, u])
-    running = [lambda z, a=a: a.l(z[:4], z[4:], t, P) for a in (full, gn)]
-    assert float(running[0](z)) == float(running[1](z))
-    np.testing.assert_allclose(jax.grad(running[1])(z), jax.grad(running[0])(z), rtol=1e-14, atol=1e-14)
-    g = pm_ineq(x, u, PM_PARAMS)
-    on = np.asarray(LAM + RHO * g > 0)
+    x, u, t = np.array([1.1, 0.2, 0.4, -0.2]), np.array([0.5, -3.2]), 3
+    xf = np.array([1.9, 0.35, 0.1, 0.0])
+
+    @jax.jit  # one program (eagerly, each operation of the derivatives compiles on its own)
+    def terms(z, xf):
+        lam, _ = initial_multipliers(PM, jnp.zeros((N_PM + 1, 4)), jnp.zeros((N_PM, 2)), PM_PARAMS)
+        lam = jax.tree.map(lambda a: jnp.full_like(a, LAM), lam)
+        rho = jax.tree.map(lambda a: jnp.full_like(a, RHO), lam)
+        P = ALParams(PM_PARAMS, jnp.asarray(0, jnp.int32), lam, rho)
+        running = [lambda z, a=a: a.l(z[:4], z[4:], t, P) for a in (full, gn)]
+        return dict(
+            value=jnp.stack([r(z) for r in running]),
+            grad=jnp.stack([jax.grad(r)(z) for r in running]),
+            hessian=jnp.stack([jax.hessian(r)(z) for r in running]),
+            g=pm_ineq(z[:4], z[4:], PM_PARAMS),
+            J=jax.jacfwd(lambda z: pm_ineq(z[:4], z[4:], PM_PARAMS))(z),
+            own=jax.hessian(lambda z: pm_l(z[:4], z[4:], None))(z),
+            final=jnp.stack([jax.hessian(lambda x, a=a: a.lf(x, N_PM, P))(xf) for a in (full, gn)]),
+        )
+
+    r = jax.tree.map(np.asarray, terms(np.concatenate([x, u]), xf))
+    assert r["value"][0] == r["value"][1]
+    np.testing.assert_allclose(r["grad"][1], r["grad"][0], rtol=1e-14, atol=1e-14)
+    g = r["g"]
+    on = LAM + RHO * g > 0
     assert on.tolist() == [True, False, False, False, True]
-    J = np.asarray(jax.jacfwd(lambda z: pm_ineq(z[:4], z[4:], PM_PARAMS))(z))
-    own = np.asarray(jax.hessian(lambda z: pm_l(z[:4], z[4:], None))(z))
-    expected = own + RHO * J[on].T @ J[on]
-    np.testing.assert_allclose(np.asarray(jax.hessian(running[1])(z)), expected, rtol=1e-13, atol=1e-13)
+    J = r["J"]
+    expected = r["own"] + RHO * J[on].T @ J[on]
+    np.testing.assert_allclose(r["hessian"][1], expected, rtol=1e-13, atol=1e-13)
     # the full Hessian adds (lam + rho g) times the obstacle's curvature -2 I on the position
     dropped = np.zeros((6, 6))
     dropped[:2, :2] = -2.0 * float(LAM + RHO * g[0]) * np.eye(2)
-    np.testing.assert_allclose(np.asarray(jax.hessian(running[0])(z)), expected + dropped, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(r["hessian"][0], expected + dropped, rtol=1e-13, atol=1e-13)
     # final equality x_N = goal: affine, so both Hessians are rho I
-    xf = jnp.array([1.9, 0.35, 0.1, 0.0])
-    for a in (full, gn):
-        np.testing.assert_allclose(np.asarray(jax.hessian(lambda x: a.lf(x, N_PM, P))(xf)), RHO * np.eye(4),
-                                   rtol=1e-14, atol=1e-14)
+    for final in r["final"]:
+        np.testing.assert_allclose(final, RHO * np.eye(4), rtol=1e-14, atol=1e-14)
     with pytest.raises(ValueError, match="hessian"):
         jilqr.ALOptions(hessian="newton")
 

@@ -119,13 +119,16 @@ def test_recursive_estimate_equals_batch_least_squares():
     lam, L0, W = 0.9, np.eye(3) / 0.3**2, np.diag([1 / 0.1**2, 1 / 0.2**2])
     H, g = L0.copy(), np.zeros(3)
     scale = np.array([0.5, 1.0, 0.2])
+    # jitted: eagerly, each operation of the update would compile on its own
+    update = jax.jit(lambda cs, x, u, x_next: est.update(prob, p, cs, x, u, x_next, 0))
+    model = jax.jit(dyn)
     for i in range(25):
         x, u = rng.normal(size=2), rng.normal(size=1)
-        x_next = np.asarray(dyn(x, u, true)) + 0.01 * rng.normal(size=2)
-        cs = est.update(prob, p, cs, jnp.asarray(x), jnp.asarray(u), jnp.asarray(x_next), 0)
+        x_next = np.asarray(model(x, u, true)) + 0.01 * rng.normal(size=2)
+        cs = update(cs, x, u, x_next)
         # independent: the regressor of delta (relative deviations) by hand
         J = np.array([[u[0] * scale[0], 0, 0], [0, u[0] * scale[1], x[0] * scale[2]]])
-        r = x_next - np.asarray(dyn(x, u, p))
+        r = x_next - np.asarray(model(x, u, p))
         H = lam * H + (1 - lam) * L0 + J.T @ W @ J
         g = lam * g + J.T @ W @ r
     np.testing.assert_allclose(cs.delta, np.linalg.solve(H, g), rtol=1e-10, atol=1e-12)

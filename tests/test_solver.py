@@ -14,13 +14,14 @@ from helpers import (
     single_shooting_cost,
     unicycle_params,
 )
+from helpers import backward_pass as jit_backward_pass
+from helpers import derivatives as jit_derivatives
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jilqr
 import jilqr._riccati
 from jilqr._solve import _solve
-from jilqr.parts import backward_pass
 
 ONE_STEP = jilqr.Options(max_iterations=1)
 
@@ -70,10 +71,10 @@ def test_general_and_scalar_input_paths_agree():
     p = jax.tree.map(jnp.asarray, random_lq(rng, 4, 1))
     X = jnp.asarray(rng.normal(size=(7, 4)))
     U = jnp.asarray(rng.normal(size=(6, 1)))
-    d = jilqr.parts.derivatives(LQ, X, U, p)
+    d = jit_derivatives(LQ, X, U, p)
     for mu in (0.0, 0.3):
-        a = backward_pass(d, mu)
-        b = backward_pass(d, mu, general=True)
+        a = jit_backward_pass(d, mu)
+        b = jit_backward_pass(d, mu, general=True)
         for x, y in zip(a, b):
             np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
 
@@ -84,12 +85,12 @@ def test_regularization_is_state_space():
     p = jax.tree.map(jnp.asarray, random_lq(rng, 3, 2))
     X = jnp.asarray(rng.normal(size=(2, 3)))
     U = jnp.asarray(rng.normal(size=(1, 2)))
-    d = jilqr.parts.derivatives(LQ, X, U, p)
+    d = jit_derivatives(LQ, X, U, p)
     mu = 0.7
-    bp = backward_pass(d, mu)
+    bp = jit_backward_pass(d, mu)
     B = np.asarray(p["B"])
     Vxx = np.asarray(p["Qf"])
-    Vx = np.asarray(p["Qf"] @ X[1] + p["qf"])
+    Vx = np.asarray(p["Qf"]) @ np.asarray(X[1]) + np.asarray(p["qf"])
     l_u = np.asarray(d.l_u[0])
     Quu_reg = np.asarray(p["R"]) + B.T @ (Vxx + mu * np.eye(3)) @ B
     k = -np.linalg.solve(Quu_reg, l_u + B.T @ Vx)

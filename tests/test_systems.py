@@ -330,24 +330,27 @@ def test_energy_is_conserved_without_input(name):
     E = _lagrangian_energy(name, p)
     x0 = jnp.asarray(RNG.uniform(-1.5, 1.5, s.n))
     X = jax.jit(lambda x0: _fine_rk4(s.continuous_dynamics, x0, jnp.zeros(s.m), p, 1e-3, 2000))(x0)
-    E0 = E(x0)
-    drift = jnp.max(jnp.abs(jax.vmap(E)(X) - E0)) / (1.0 + jnp.abs(E0))
+    # jitted: eagerly, each operation of the energies would compile on its own
+    energies = np.asarray(jax.jit(jax.vmap(E))(X))
+    E0 = float(jax.jit(E)(x0))
+    drift = np.max(np.abs(energies - E0)) / (1.0 + abs(E0))
     assert float(drift) < 1e-9
     own_energy = MODULE_ENERGY[name]  # the module's energy function agrees with the Lagrangian's
-    for x in X[::400]:
-        assert float(own_energy(x, p)) == pytest.approx(float(E(x)), rel=1e-12, abs=1e-12)
+    own = np.asarray(jax.jit(jax.vmap(lambda x: own_energy(x, p)))(X[::400]))
+    np.testing.assert_allclose(own, energies[::400], rtol=1e-12, atol=1e-12)
 
 
 def test_pendulum_friction_dissipates_at_rate_b_dtheta_squared():
     """dE/dt = u dtheta - b dtheta^2 along the model, and E decreases without input."""
     p = _with_friction("pendulum", pendulum.default_params(jnp.float64))
     E = _lagrangian_energy("pendulum", p)
-    for x in random_states(2, count=8, scale=3.0):
-        u = jnp.asarray(RNG.uniform(-1, 1, 1))
-        power = jax.grad(E)(x) @ pendulum.continuous_dynamics(x, u, p)
-        assert float(power) == pytest.approx(float(u[0] * x[1] - 0.3 * x[1] ** 2), rel=1e-12, abs=1e-12)
-    X = _fine_rk4(pendulum.continuous_dynamics, jnp.array([1.0, 0.0]), jnp.zeros(1), p, 1e-2, 500)
-    energies = np.asarray(jax.vmap(E)(X))
+    # jitted: eagerly, each operation of the energy and the model would compile on its own
+    power_of = jax.jit(lambda x, u: jax.grad(E)(x) @ pendulum.continuous_dynamics(x, u, p))
+    for x in np.asarray(random_states(2, count=8, scale=3.0)):
+        u = RNG.uniform(-1, 1, 1)
+        assert float(power_of(x, u)) == pytest.approx(u[0] * x[1] - 0.3 * x[1] ** 2, rel=1e-12, abs=1e-12)
+    X = jax.jit(lambda x0: _fine_rk4(pendulum.continuous_dynamics, x0, jnp.zeros(1), p, 1e-2, 500))(np.array([1.0, 0.0]))
+    energies = np.asarray(jax.jit(jax.vmap(E))(X))
     assert np.all(np.diff(energies) <= 1e-12) and energies[-1] < energies[0] - 0.5
 
 

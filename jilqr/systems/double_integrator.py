@@ -18,6 +18,7 @@ KKT system of the equality-constrained quadratic program.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -161,13 +162,16 @@ def final_cost(x, params: Params):
     return 0.5 * jnp.sum(c.Q_final * e * e)
 
 
+@functools.partial(jax.jit, static_argnames="N")
 def exact_solution(x0, N: int, params: Params):
     """The optimum of the LQ problem from x0 over N steps, by one dense KKT solve.
 
     The unknowns are z = (x_0, ..., x_N, u_0, ..., u_{N-1}); the constraints are
     x_0 = x0 and x_{k+1} = A x_k + B u_k; the cost is 1/2 z^T H z + h^T z (+ const).
     The KKT system ``[[H, C^T], [C, 0]] [z; lam] = [-h; d]`` has (N+1) n + N m + (N+1) n
-    unknowns: use it for small N (it is O(N^3)). Traceable and differentiable.
+    unknowns: use it for small N (it is O(N^3)). Jitted (static in N: one program per
+    horizon, where an eager call compiled each of its operations), traceable and
+    differentiable.
 
     Args:
         x0: (2,) initial state.
