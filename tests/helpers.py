@@ -340,16 +340,6 @@ def rigid_body(x, u, p, inertia=(1.0, 2.0, 3.0), dt=RIGID_BODY_DT):
     return jnp.concatenate([quaternion_product(q, quaternion_exp(dt * w_next)), w_next])
 
 
-def loop_rollout_cost(dynamics, running_cost, final_cost, U, x0, p):
-    """The single-shooting cost of U from x0, written without jilqr (a Python loop), for
-    `jax.grad` as an independent stationarity judge."""
-    x, c = jnp.asarray(x0), 0.0
-    for i in range(U.shape[0]):
-        c = c + running_cost(x, U[i], p)
-        x = dynamics(x, U[i], p)
-    return c + final_cost(x, p)
-
-
 # ----------------------------------------------------------------------------- attitude problem
 # The rigid body turned from rest to a goal attitude, shared by tests/test_manifolds.py and
 # tests/test_shooting.py. params: the weight of the running attitude cost.

@@ -70,7 +70,8 @@ def test_nonfinite_solves_are_counted():
     """`MPCResult.nonfinite_solves`: a plan whose last input is NaN has a NaN cost at every
     step (the shift keeps it); each step applies its first input unoptimized. Batched too."""
     p = pendulum_params()
-    U_bad = jnp.zeros((N, 1)).at[-1].set(jnp.nan)
+    U_bad = np.zeros((N, 1))
+    U_bad[-1] = np.nan
 
     def run(U):
         return jilqr.mpc.run_fixed(PENDULUM, jnp.zeros(2), U, p, steps=5, options=OPTS)
@@ -80,12 +81,13 @@ def test_nonfinite_solves_are_counted():
     assert np.all(np.asarray(r.log.status) == jilqr.Status.NONFINITE)
     # batched: a stack of results (as vmap returns them), one clean run beside it, the
     # padding past `steps` of a shorter run not counted
-    clean = run(jnp.zeros((N, 1)))
+    clean = run(np.zeros((N, 1)))
     short = r._replace(steps=jnp.asarray(3, jnp.int32))
-    rb = jax.tree.map(lambda *a: jnp.stack(a), r, clean, short)
+    rb = jax.tree.map(lambda *a: np.stack(a), r, clean, short)
     np.testing.assert_array_equal(rb.nonfinite_solves, [5, 0, 3])
-    # a sweep's SeedStats carry the count, of the steps that ran
-    stats = jax.vmap(jilqr.sweep.seed_stats)(rb)
+    # a sweep's SeedStats carry the count, of the steps that ran (jitted: eagerly, each
+    # operation of the statistics compiles on its own)
+    stats = jax.jit(jax.vmap(jilqr.sweep.seed_stats))(rb)
     np.testing.assert_array_equal(np.asarray(stats.nonfinite_solves), [5, 0, 3])
     assert jilqr.sweep.summarize(stats)["nonfinite_solves"] == 8
 

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import loop_rollout_cost, rigid_body  # noqa: E402
+from helpers import rigid_body, single_shooting_cost  # noqa: E402
 
 import jilqr
 import jilqr.systems
@@ -40,7 +40,8 @@ derivatives = jax.jit(jilqr.parts.derivatives, static_argnums=0)
 
 
 def rollout_cost(U, x0, p):
-    return loop_rollout_cost(body, running, final, U, x0, p)
+    """The single-shooting cost, written without jilqr (its own `lax.scan`)."""
+    return single_shooting_cost(AD, x0, U, p)
 
 
 rollout_gradient = jax.jit(jax.grad(rollout_cost))

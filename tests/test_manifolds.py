@@ -1,9 +1,9 @@
 """State manifolds (`jilqr.manifolds`, `Problem(..., state=...)`): the maps against closed
 forms, the solver's tangent-space derivatives against finite differences, and a rigid body
 whose attitude is a unit quaternion through solve, bounds, constraints, gradients, MPC,
-vmap and float32. The judges are independent of the tangent-space machinery: a plain
-Python rollout's `jax.grad` (single-shooting stationarity), finite differences, closed-form
-rotation matrices."""
+vmap and float32. The judges are independent of the tangent-space machinery: `jax.grad`
+of a rollout written without jilqr (single-shooting stationarity), finite differences,
+closed-form rotation matrices."""
 
 import jax
 import jax.numpy as jnp
@@ -20,8 +20,8 @@ from helpers import attitude_final_cost as final_cost
 from helpers import attitude_running_cost as running_cost
 from helpers import backward_pass as jit_backward_pass
 from helpers import derivatives as jit_derivatives
-from helpers import loop_rollout_cost
 from helpers import rigid_body as body_dynamics  # inertia (1, 2, 3), dt 0.1
+from helpers import single_shooting_cost as scan_rollout_cost
 
 import jilqr
 from jilqr.manifolds import (
@@ -58,9 +58,15 @@ def G(q):
     return np.vstack([-v[None, :], w * np.eye(3) + vx])
 
 
+@jax.jit
 def single_shooting_cost(U, x0, p):
-    """The cost of the rollout of U, written without jilqr (a Python loop)."""
-    return loop_rollout_cost(body_dynamics, running_cost, final_cost, U, x0, p)
+    """The cost of the rollout of U, written without jilqr (its own `lax.scan`, in
+    tests/helpers.py). Jitted: eagerly, the operations of its gradient compiled 100
+    programs of their own."""
+    return scan_rollout_cost(BODY, x0, U, p)
+
+
+single_shooting_gradient = jax.jit(jax.grad(single_shooting_cost))
 
 
 @pytest.fixture(scope="module")
@@ -96,14 +102,20 @@ def test_retraction_derivative_is_exact_at_zero():
     G(q)/2, not zero."""
     M = UnitQuaternion()
     q = np.asarray(quaternion_exp(jnp.asarray([0.3, -0.2, 0.5])))
-    Jr = np.asarray(jax.jacfwd(lambda d: M.retract(jnp.asarray(q), d))(jnp.zeros(3)))
+
+    @jax.jit  # one program (eagerly, each operation of the derivatives compiles on its own)
+    def jacobians(q):
+        return jax.jacfwd(lambda d: M.retract(q, d))(jnp.zeros(3)), jax.jacfwd(lambda y: M.difference(q, y))(q)
+
+    Jr, Jd = (np.asarray(J) for J in jacobians(q))
     np.testing.assert_allclose(Jr, 0.5 * G(q), atol=1e-15)
-    Jd = np.asarray(jax.jacfwd(lambda y: M.difference(jnp.asarray(q), y))(jnp.asarray(q)))
     np.testing.assert_allclose(Jd @ (0.5 * G(q)), np.eye(3), atol=1e-14)
     # the rigid body from rest with zero torque can still turn: d q' / d u is not zero
-    x = jnp.asarray(X0)
-    B = jit_derivatives(BODY, jnp.stack([x, body_dynamics(x, jnp.zeros(3), W)]), jnp.zeros((1, 3)), W).f_u
-    assert np.linalg.matrix_rank(np.asarray(B[0][:3])) == 3
+    # (at rest with zero torque it stays there: the trajectory of the module's horizon, so
+    # that the derivatives' program is the one the other tests compile)
+    np.testing.assert_array_equal(np.asarray(jax.jit(body_dynamics)(X0, np.zeros(3), W)), X0)
+    B = jit_derivatives(BODY, np.tile(X0, (N + 1, 1)), np.zeros((N, 3)), W).f_u
+    assert np.linalg.matrix_rank(np.asarray(B)[0, :3]) == 3
 
 
 def test_product_and_mujoco_layouts():
@@ -135,11 +147,12 @@ def test_tangent_jacobians_against_finite_differences(solved):
     i, h = 7, 1e-6
     x, u = np.asarray(X[i]), np.asarray(U[i])
 
+    @jax.jit  # one program for the 18 evaluations (eagerly, each operation compiles on its own)
     def local(dz):
-        x_new = body_dynamics(STATE.retract(jnp.asarray(x), jnp.asarray(dz[:6])), jnp.asarray(u + dz[6:]), W)
-        return np.asarray(STATE.difference(X[i + 1], x_new))
+        x_new = body_dynamics(STATE.retract(jnp.asarray(x), dz[:6]), u + dz[6:], W)
+        return STATE.difference(X[i + 1], x_new)
 
-    fd = np.stack([(local(h * e) - local(-h * e)) / (2 * h) for e in np.eye(9)], axis=1)
+    fd = np.stack([(np.asarray(local(h * e)) - np.asarray(local(-h * e))) / (2 * h) for e in np.eye(9)], axis=1)
     np.testing.assert_allclose(np.asarray(d.f_z[i]), fd, atol=1e-8)
     assert d.f_z.shape == (N, 6, 9) and d.l_zz.shape == (N, 9, 9) and d.lf_xx.shape == (6, 6)
 
@@ -149,7 +162,7 @@ def test_solve_converges_and_is_stationary(solved):
     norms = np.linalg.norm(np.asarray(solved.X[:, :4]), axis=1)
     assert np.max(np.abs(norms - 1)) < 1e-14
     assert solved.K.shape == (N, 3, 6)
-    g = jax.grad(single_shooting_cost)(solved.U, X0, W)
+    g = single_shooting_gradient(solved.U, X0, W)
     assert float(jnp.max(jnp.abs(g))) < 1e-5
     assert abs(float(solved.cost) - float(single_shooting_cost(solved.U, X0, W))) < 1e-12
     # it reached the target attitude
@@ -171,7 +184,7 @@ def test_bounds_and_constraints_on_a_quaternion_problem():
     b = jilqr.solve(BODY, X0, jnp.zeros((N, 3)), W, OPTS, bounds=(-lim, lim))
     assert b.status_name == "converged" and float(jnp.max(jnp.abs(b.U))) <= lim
     # projected single-shooting gradient: zero on free components, pointing out on active ones
-    g = np.asarray(jax.grad(single_shooting_cost)(b.U, X0, W))
+    g = np.asarray(single_shooting_gradient(b.U, X0, W))
     U = np.asarray(b.U)
     free = np.abs(U) < lim
     assert np.max(np.abs(g[free])) < 1e-5 and np.all(g[~free] * np.sign(U[~free]) <= 1e-8)

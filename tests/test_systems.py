@@ -93,17 +93,20 @@ def test_interface_shapes_and_dtypes(name):
     assert x0.shape == (n,) and xg.shape == (n,)
     U0 = s.initial_inputs(s.horizon, p)
     assert U0.shape == (s.horizon, m) and U0.dtype == jnp.float64 and bool(jnp.all(jnp.isfinite(U0)))
+    # shapes and dtypes by `jax.eval_shape`: traced, not compiled (eagerly, each operation of
+    # the functions compiled a program of its own)
+    u0 = np.asarray(U0)[0]
     for problem_name in s.problem_names:
         problem = s.problem(problem_name)
         _problem.validate(problem, x0, U0, p)  # raises on a shape mismatch
-        x1 = problem.dynamics(x0, U0[0], p)
+        x1 = jax.eval_shape(problem.dynamics, x0, u0, p)
         assert x1.shape == (n,) and x1.dtype == jnp.float64
-        assert jnp.shape(problem.running_cost(x0, U0[0], p)) == ()
-        assert jnp.shape(problem.final_cost(x0, p)) == ()
+        assert jax.eval_shape(problem.running_cost, x0, u0, p).shape == ()
+        assert jax.eval_shape(problem.final_cost, x0, p).shape == ()
     assert s.problem() is s.problems[0][1] and s.dynamics is s.problem().dynamics
-    assert s.continuous_dynamics(x0, U0[0], p).shape == (n,)
+    assert jax.eval_shape(s.continuous_dynamics, x0, u0, p).shape == (n,)
     X = random_states(n, count=3)
-    assert jax.vmap(s.dynamics, in_axes=(0, None, None))(X, U0[0], p).shape == (3, n)
+    assert jax.eval_shape(jax.vmap(s.dynamics, in_axes=(0, None, None)), X, u0, p).shape == (3, n)
     assert jax.jit(jax.vmap(s.goal_error, in_axes=(0, None)))(X, p).shape == (3,)
     if s.mpc is not None:
         assert s.mpc.horizon >= 1 and s.mpc.max_steps >= 1 and s.mpc.noise_std >= 0
