@@ -134,7 +134,8 @@ def test_derivatives_match_central_differences(case):
         while not _away_from_wrap(X[i]):
             X[i] = rng.uniform(-2.5, 2.5, n)
     U = rng.uniform(-2.0, 2.0, (N, m))
-    d = _derivatives(problem, jnp.asarray(X), jnp.asarray(U), p)
+    # numpy: indexing the jax arrays compiled a program per index and shape
+    d = jax.tree.map(np.asarray, _derivatives(problem, jnp.asarray(X), jnp.asarray(U), p))
     assert d.f_z.shape == (N, n, n + m) and d.l_zz.shape == (N, n + m, n + m)
     f = jax.jit(jax.vmap(lambda z: problem.dynamics(z[:n], z[n:], p)))
     l = jax.jit(jax.vmap(lambda z: problem.running_cost(z[:n], z[n:], p)))
@@ -165,7 +166,7 @@ def test_derivatives_match_central_differences(case):
     check("lf_xx", d.lf_xx, _central_hessian(lf, X[-1], 1e-4), FINAL_SECOND_TOL)
     print(case, {k: f"{v:.1e}" for k, v in worst.items()})
     if m == 2:  # the cross term makes l_ux nonzero: the packing of x and u is exercised
-        assert float(jnp.max(jnp.abs(d.l_ux))) > 1e-3
+        assert float(np.max(np.abs(d.l_ux))) > 1e-3
 
 
 @settings(max_examples=50, deadline=None)

@@ -22,6 +22,7 @@ def fn(state, a, b):
     return z, y @ jnp.array([[1.0, 2.0], [0.5, -1.0]]) + a
 
 
+@jax.jit  # one program (eagerly, each call's `lax.cond` compiled its own, with new branches)
 def per_member(active, state, a, b):
     return jax.lax.cond(active, lambda s: fn(s, a, b), lambda s: s, state)
 
@@ -41,13 +42,14 @@ def batched():
 def test_masked_update_equals_cond(batched, which):
     assert _batching.chunk_size(B) == 2
     active = jnp.zeros(B, bool).at[jnp.asarray(which, jnp.int32)].set(True)
-    out = batched(active, STATE, A, 0.25)
+    out = [np.asarray(o) for o in batched(active, STATE, A, 0.25)]
+    state, a = [np.asarray(s) for s in STATE], np.asarray(A)  # numpy: indexing compiles nothing
     for i in range(B):
-        ref = per_member(active[i], (STATE[0][i], STATE[1][i]), A[i], 0.25)
+        ref = per_member(np.asarray(active)[i], (state[0][i], state[1][i]), a[i], 0.25)
         for got, want in zip(out, ref):
-            np.testing.assert_array_equal(np.asarray(got[i]), np.asarray(want))
+            np.testing.assert_array_equal(got[i], np.asarray(want))
         if i not in which:  # untouched
-            assert float(out[0][i]) == float(STATE[0][i])
+            assert out[0][i] == state[0][i]
 
 
 def test_batched_carry_batches_a_loop_body_once():
@@ -87,12 +89,15 @@ def test_batched_carry_batches_a_loop_body_once():
 
 def test_unbatched_predicate_and_plain_cond():
     """An unbatched predicate under vmap is one real cond; `batched=False` is lax.cond."""
-    f = jax.vmap(lambda s, a: _batching.masked_update(jnp.array(True), fn, s, a, 0.25))
-    out = f(STATE, A)
+    # jitted: eagerly, each call's while loop (and each operation around it) compiled on its own
+    f = jax.jit(jax.vmap(lambda s, a: _batching.masked_update(jnp.array(True), fn, s, a, 0.25)))
+    out = np.asarray(f(STATE, A)[0])
+    state, a = [np.asarray(s) for s in STATE], np.asarray(A)
+    member = jax.jit(fn)
     for i in range(B):
-        ref = fn((STATE[0][i], STATE[1][i]), A[i], 0.25)
-        np.testing.assert_array_equal(np.asarray(out[0][i]), np.asarray(ref[0]))
-    g = jax.vmap(lambda act, s, a: _batching.update_if(act, fn, s, a, 0.25, batched=False))
+        ref = member((state[0][i], state[1][i]), a[i], 0.25)
+        np.testing.assert_array_equal(out[i], np.asarray(ref[0]))
+    g = jax.jit(jax.vmap(lambda act, s, a: _batching.update_if(act, fn, s, a, 0.25, batched=False)))
     active = jnp.arange(B) % 3 == 0
     out = g(active, STATE, A)
     np.testing.assert_array_equal(np.asarray(out[0][1]), np.asarray(STATE[0][1]))

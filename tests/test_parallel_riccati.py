@@ -16,6 +16,8 @@ from jilqr._backward_pass import gain_solver
 from jilqr._parallel_riccati import combine, parallel_backward_sweep, small_inverse, stage_elements
 from jilqr.parts import backward_pass
 
+jit_stage_elements = jax.jit(stage_elements)  # eagerly, each of its operations compiles on its own
+
 
 def random_derivatives(seed, N, n, m, rho=1.1, dtype=np.float64):
     """Stage data of a random LQ subproblem: convex stage Hessians, dynamics with spectral
@@ -176,7 +178,7 @@ def test_negative_l_uu_with_positive_Q_uu_falls_back_to_the_sequential_pass():
     d = d._replace(l_zz=H, lf_xx=d.lf_xx + 10 * jnp.eye(n))
     seq, raw, par = passes(d)
     assert bool(seq.ok)
-    assert not bool(jnp.all(stage_elements(d.f_z, d.l_z, d.l_zz)[1]))
+    assert not bool(jnp.all(jit_stage_elements(d.f_z, d.l_z, d.l_zz)[1]))
     assert not bool(raw.ok)
     assert bool(par.ok)
     for f, e in errors(par, seq).items():
@@ -185,7 +187,7 @@ def test_negative_l_uu_with_positive_Q_uu_falls_back_to_the_sequential_pass():
 
 def test_combine_is_associative_and_small_inverse_pivots():
     d = random_derivatives(2, 3, 3, 2)
-    e, _ = stage_elements(d.f_z, d.l_z, d.l_zz)
+    e, _ = jax.tree.map(np.asarray, jit_stage_elements(d.f_z, d.l_z, d.l_zz))  # numpy: slicing compiles nothing
     one = [jax.tree.map(lambda a: a[i], e) for i in range(3)]
     c = jax.jit(combine)
     left = c(c(one[0], one[1]), one[2])
