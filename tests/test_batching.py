@@ -43,9 +43,10 @@ def test_masked_update_equals_cond(batched, which):
     assert _batching.chunk_size(B) == 2
     active = jnp.zeros(B, bool).at[jnp.asarray(which, jnp.int32)].set(True)
     out = [np.asarray(o) for o in batched(active, STATE, A, 0.25)]
-    state, a = [np.asarray(s) for s in STATE], np.asarray(A)  # numpy: indexing compiles nothing
+    # numpy: indexing compiles nothing
+    act, state, a = np.asarray(active), [np.asarray(s) for s in STATE], np.asarray(A)
     for i in range(B):
-        ref = per_member(np.asarray(active)[i], (state[0][i], state[1][i]), a[i], 0.25)
+        ref = per_member(act[i], (state[0][i], state[1][i]), a[i], 0.25)
         for got, want in zip(out, ref):
             np.testing.assert_array_equal(got[i], np.asarray(want))
         if i not in which:  # untouched

@@ -10,6 +10,7 @@ Riccati recursion.
 """
 
 import dataclasses
+import functools
 
 import helpers
 import jax
@@ -310,8 +311,10 @@ def _lagrangian_energy(name, p):
     return lambda x: T(x[:n_q], x[n_q:]) + V(x[:n_q])
 
 
+@functools.partial(jax.jit, static_argnames=("f", "h", "steps"))
 def _fine_rk4(f, x0, u, p, h, steps):
-    """A test-local RK4 with a fine step (not jilqr.integrators)."""
+    """A test-local RK4 with a fine step (not jilqr.integrators), jitted: one program per
+    model and step."""
 
     def body(x, _):
         k1 = f(x, u, p)
@@ -332,7 +335,7 @@ def test_energy_is_conserved_without_input(name):
     p = s.default_params(jnp.float64)
     E = _lagrangian_energy(name, p)
     x0 = jnp.asarray(RNG.uniform(-1.5, 1.5, s.n))
-    X = jax.jit(lambda x0: _fine_rk4(s.continuous_dynamics, x0, jnp.zeros(s.m), p, 1e-3, 2000))(x0)
+    X = _fine_rk4(s.continuous_dynamics, x0, jnp.zeros(s.m), p, 1e-3, 2000)
     # jitted: eagerly, each operation of the energies would compile on its own
     energies = np.asarray(jax.jit(jax.vmap(E))(X))
     E0 = float(jax.jit(E)(x0))
@@ -352,7 +355,7 @@ def test_pendulum_friction_dissipates_at_rate_b_dtheta_squared():
     for x in np.asarray(random_states(2, count=8, scale=3.0)):
         u = RNG.uniform(-1, 1, 1)
         assert float(power_of(x, u)) == pytest.approx(u[0] * x[1] - 0.3 * x[1] ** 2, rel=1e-12, abs=1e-12)
-    X = jax.jit(lambda x0: _fine_rk4(pendulum.continuous_dynamics, x0, jnp.zeros(1), p, 1e-2, 500))(np.array([1.0, 0.0]))
+    X = _fine_rk4(pendulum.continuous_dynamics, np.array([1.0, 0.0]), np.zeros(1), p, 1e-2, 500)
     energies = np.asarray(jax.jit(jax.vmap(E))(X))
     assert np.all(np.diff(energies) <= 1e-12) and energies[-1] < energies[0] - 0.5
 
