@@ -15,6 +15,8 @@ exclude_docs: |
 # relative to the page's file in the repository are mapped onto them.
 hooks:
   - docs/_hooks/mounts.py
+  # pages with `execute: true` in their front matter run their Python blocks at build time
+  - docs/_hooks/execute.py
 
 validation:
   nav:
@@ -144,6 +146,7 @@ nav:
       - Sweeps: guide/sweeps.md
       - Time-varying problems: guide/time-varying.md
       - State manifolds: guide/manifolds.md
+      - Your robot: guide/your-robot.md
       - MuJoCo models: guide/mujoco.md
       - The command line: guide/cli.md
   - Examples:
@@ -164,7 +167,7 @@ nav:
       - jilqr.integrators: api/integrators.md
       - jilqr.plot: api/plot.md
       - jilqr.manifolds: api/manifolds.md
-      - jilqr.mjx: api/mjx.md
+      - jilqr.mujoco: api/mujoco.md
   - Paper reproduction: reproduction.md
   - Benchmarks:
       - Speed and throughput: benchmarks/RESULTS.md

@@ -1,14 +1,14 @@
 """MuJoCo models through MJX against hand-written systems: compile time and ms per iteration.
 
 - The cart-pole: `jilqr.systems.cartpole` (hand-written, RK4 with dt 0.05) against its
-  MJCF twin `jilqr.mjx.CARTPOLE_XML` loaded with ``substeps=2`` (two MuJoCo Euler steps of
+  MJCF twin `jilqr.mujoco.CARTPOLE_XML` loaded with ``substeps=2`` (two MuJoCo Euler steps of
   0.025 s per 0.05 s stage), both with the hand-written model's costs on the stored state,
   from the hand-written system's initial state and inputs, `Options(max_iterations=300)`.
 - For the MJX model: ``derivatives="autodiff"`` (`jax.jacfwd` through mjx.step) against
   ``derivatives="fd"`` (central differences in the tangent space, the perturbed steps
   vmapped), each with the parallel and the staged line search.
 - The paper's acrobot: `jilqr.systems.acrobot` (explicit Euler, dt 0.005, N = 1000) against
-  `jilqr.mjx.ACROBOT_XML` (MuJoCo's semi-implicit Euler, dt 0.005), the paper's costs and
+  `jilqr.mujoco.ACROBOT_XML` (MuJoCo's semi-implicit Euler, dt 0.005), the paper's costs and
   `Options.paper()`, autodiff and fd.
 - The 3D quadrotor (quaternion state, 13 stored / 12 tangent numbers) against the
   hand-written planar quadrotor, same horizon, cold solves from their systems' initial
@@ -68,13 +68,13 @@ def rows_for(cands, rounds):
 
 
 def cartpole_rows(rounds):
-    from jilqr import mjx
+    from jilqr import mujoco as mjx
     from jilqr.systems import cartpole as C
 
     s = jilqr.systems.get("cartpole")
     P = C.default_params(jnp.float64)
     x0, U0 = s.initial_state(), s.initial_inputs(s.horizon, P)
-    m = mjx.load(mjx.CARTPOLE_XML, substeps=2)
+    m = mjx.load(mjx.CARTPOLE_XML, substeps=2, backend="mjx")
     costs = (lambda x, u, p: C.running_cost(x, u, P), lambda x, p: C.final_cost(x, P))
     ad, fd = m.problem(*costs), m.problem(*costs, derivatives="fd")
     base = jilqr.Options(max_iterations=300)
@@ -91,13 +91,13 @@ def cartpole_rows(rounds):
 
 
 def acrobot_rows(rounds):
-    from jilqr import mjx
+    from jilqr import mujoco as mjx
     from jilqr.systems import acrobot as A
 
     s = jilqr.systems.get("acrobot")
     P = A.default_params(jnp.float64)
     x0, U0 = s.initial_state(), s.initial_inputs(s.horizon, P)
-    m = mjx.load(mjx.ACROBOT_XML)
+    m = mjx.load(mjx.ACROBOT_XML, backend="mjx")
     costs = (lambda x, u, p: A.running_cost(x, u, P), lambda x, p: A.final_cost(x, P))
     opts = jilqr.Options.paper()
     cands = {
@@ -113,11 +113,11 @@ def step_floor_rows(rounds):
     Jacobian, MJX (two Euler substeps) against the hand-written RK4 step, each vmapped over
     1024 states and inputs in one jitted call (so no dispatch is counted): compile seconds
     and microseconds per stage."""
-    from jilqr import mjx
+    from jilqr import mujoco as mjx
     from jilqr.systems import cartpole as C
 
     P = C.default_params(jnp.float64)
-    m = mjx.load(mjx.CARTPOLE_XML, substeps=2)
+    m = mjx.load(mjx.CARTPOLE_XML, substeps=2, backend="mjx")
     B = 1024
     keys = jax.random.split(jax.random.PRNGKey(0))
     x, u = jax.random.normal(keys[0], (B, 4), jnp.float64), jax.random.normal(keys[1], (B, 1), jnp.float64)
@@ -140,7 +140,7 @@ def solver_floor_rows(rounds, R=50):
     XLA cannot hoist it), against the hand-written model's whole iteration (its staged-search
     solve time over its iterations). An MJX iteration does at least a derivative pass and a
     rollout, so their sum bounds its ratio from below, whatever the solver does around them."""
-    from jilqr import mjx
+    from jilqr import mujoco as mjx
     from jilqr.parts import backward_pass, derivatives
     from jilqr.systems import cartpole as C
 
@@ -149,7 +149,7 @@ def solver_floor_rows(rounds, R=50):
     s = jilqr.systems.get("cartpole")
     P = C.default_params(jnp.float64)
     x0, U0 = s.initial_state(), s.initial_inputs(s.horizon, P)
-    m = mjx.load(mjx.CARTPOLE_XML, substeps=2)
+    m = mjx.load(mjx.CARTPOLE_XML, substeps=2, backend="mjx")
     costs = (lambda x, u, p: C.running_cost(x, u, P), lambda x, p: C.final_cost(x, P))
     staged = jilqr.Options(max_iterations=300, line_search="staged")
 

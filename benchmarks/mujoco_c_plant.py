@@ -3,11 +3,11 @@
 
 This is how a robotics user deploys: the controller is one jitted MPC step; the robot (here
 MuJoCo C, standing in for it) lives outside JAX. The plant enters the step through
-`jilqr.mpc.Plant` as a `jax.experimental.io_callback` (ordered: each step applies its input
-exactly once and reads back the measured qpos, qvel), so the warm start of the next plan
-starts from the measured state.
+`jilqr.mujoco.MuJoCoPlant` (``model.plant()``: an ordered ``io_callback``, each step applies
+its input exactly once and reads back the measured qpos, qvel), so the warm start of the next
+plan starts from the measured state.
 
-The system is the MJCF cart-pole `jilqr.mjx.CARTPOLE_XML` (two MuJoCo steps of 0.025 s per
+The system is the MJCF cart-pole `jilqr.mujoco.CARTPOLE_XML` (two MuJoCo steps of 0.025 s per
 0.05 s stage) with jilqr's cart-pole costs on the stored state, from hanging at rest.
 ``--mass-scale S`` makes the plant's pole S times as heavy as the model's (an unmodelled
 mismatch that the feedback of MPC absorbs).
@@ -30,7 +30,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental import io_callback
 
 jax.config.update("jax_enable_x64", True)
 
@@ -39,7 +38,7 @@ import mujoco  # noqa: E402
 
 import jilqr  # noqa: E402
 import jilqr.systems  # noqa: E402
-from jilqr import mjx  # noqa: E402
+from jilqr import mujoco as mjx  # noqa: E402
 from jilqr.systems import cartpole as C  # noqa: E402
 
 
@@ -50,29 +49,19 @@ def main(argv=None):
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
 
-    model = mjx.load(mjx.CARTPOLE_XML, substeps=2)
+    model = mjx.load(mjx.CARTPOLE_XML, substeps=2, backend="mjx")
     P = C.default_params(jnp.float64)
     s = jilqr.systems.get("cartpole")
     problem = model.problem(lambda x, u, p: C.running_cost(x, u, P), lambda x, p: C.final_cost(x, P))
     opts = jilqr.mpc.MPCOptions(goal_error=lambda x, p: s.goal_error(x, P), goal_tol=s.goal_tol,
                                 max_steps=a.max_steps)
 
-    # the plant: MuJoCo C, with its own model (pole mass scaled) and data
+    # the plant: MuJoCo C (`Model.plant`), with its own model (pole mass scaled) and data
     plant_model = mujoco.MjModel.from_xml_string(mjx.CARTPOLE_XML)
     pole = mujoco.mj_name2id(plant_model, mujoco.mjtObj.mjOBJ_BODY, "pole")
     plant_model.body_mass[pole] *= a.mass_scale
-    data = mujoco.MjData(plant_model)
-
-    def mujoco_c(u):
-        data.ctrl[:] = np.asarray(u)
-        for _ in range(model.substeps):
-            mujoco.mj_step(plant_model, data)
-        return np.concatenate([data.qpos, data.qvel])
-
-    def plant_dynamics(x, u, p):  # the plant ignores the model's prediction of x: it measures
-        return io_callback(mujoco_c, jax.ShapeDtypeStruct(x.shape, x.dtype), u, ordered=True)
-
-    plant = jilqr.mpc.Plant(dynamics=plant_dynamics)
+    plant = model.plant(mj_model=plant_model)
+    data = plant.simulation.data
     x0 = jnp.zeros(4)
     state = jilqr.mpc.init_state(problem, x0, s.initial_inputs(s.mpc.horizon, P), None)
     step = jax.jit(lambda state, t: jilqr.mpc.step(problem, state, None, jax.random.PRNGKey(0), 0.0, opts,
@@ -98,7 +87,7 @@ def main(argv=None):
         + f" --mass-scale {a.mass_scale:g}", "mass_scale": a.mass_scale, "reached": reached, "steps": steps,
         "compile_s": compile_s, "median_step_ms": 1e3 * float(np.median(walls)),
         "p95_step_ms": 1e3 * float(np.percentile(walls, 95)), "stage_dt_s": dt,
-        "realtime_factor": dt / float(np.median(walls)),
+        "realtime_factor": dt / float(np.median(walls)), "plant_realtime_factor": plant.realtime_factor,
         "final_measured_state": [float(v) for v in np.concatenate([data.qpos, data.qvel])],
     }
     if a.out:

@@ -61,7 +61,7 @@ class Problem:
             ``"autodiff"`` (the default, `jax.jacfwd`) or ``"fd"`` (central differences in
             the same coordinates, the tangent space on a manifold, with the 2(n+m) perturbed
             evaluations of each stage vmapped). ``"fd"`` serves dynamics whose autodiff is
-            poor or slow to compile (MuJoCo contact, `jilqr.mjx`); the costs and
+            poor or slow to compile (MuJoCo contact through `jilqr.mujoco`'s MJX backend); the costs and
             constraints stay on autodiff, and so do `jilqr.ImplicitAdjoint`'s gradients
             and the estimators. ``hessian="exact"`` needs ``"autodiff"``.
 

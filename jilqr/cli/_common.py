@@ -97,13 +97,73 @@ def add_quiet(sp) -> None:
 
 
 def problem_flags(sp, *, closed_loop: bool) -> None:
-    """--system, --init, --cost, --horizon, --float32, --u-max: the problem to solve."""
+    """--system (or --model and its task), --init, --cost, --horizon, --float32, --u-max: the
+    problem to solve."""
     add_system(sp, closed_loop=closed_loop)
+    model_flags(sp)
     add_init(sp, several=False)
     add_cost(sp)
     add_horizon(sp)
     add_float32(sp)
     add_u_max(sp)
+
+
+def model_flags(sp) -> None:
+    """--model FILE with its task (--site/--body and --target, or --goal-qpos), --locked,
+    --backend, --substeps: a MuJoCo or URDF model instead of a built-in system."""
+    g = sp.add_argument_group("a model file instead of --system (jilqr.mujoco)")
+    g.add_argument("--model", default=None, metavar="FILE",
+                   help="an MJCF or URDF file: solve a task on it (with --site or --body and --target, or "
+                        "--goal-qpos)")
+    g.add_argument("--site", default=None, help="the site to bring to --target")
+    g.add_argument("--body", default=None, help="the body to bring to --target")
+    g.add_argument("--target", default=None, metavar="X,Y,Z", help="the target world position [m]")
+    g.add_argument("--goal-qpos", default=None, metavar="Q,...", help="a goal configuration (nq numbers)")
+    g.add_argument("--locked", default=None, metavar="JOINT=VALUE[,...]",
+                   help="joints fixed at these positions (a gripper's fingers)")
+    g.add_argument("--backend", choices=("auto", "rigid", "mjx"), default="auto",
+                   help="the dynamics backend (default auto: rigid where the model allows it)")
+    g.add_argument("--substeps", type=int, default=1, help="model timesteps per stage (default 1)")
+    g.add_argument("--goal-tol", type=float, default=0.01, help="the task's goal tolerance (default 0.01)")
+
+
+def _floats(flag: str, text: str, n: int | None = None) -> list:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"{flag}: expected comma-separated numbers, got {text!r}") from None
+    if n is not None and len(values) != n:
+        raise CLIError(f"{flag}: expected {n} numbers, got {len(values)}")
+    return values
+
+
+def system_from_args(args, *, closed_loop: bool = False):
+    """The built-in system of --system, or the task of --model on a loaded model."""
+    if getattr(args, "model", None) is None:
+        for flag in ("site", "body", "target", "goal_qpos", "locked"):
+            if getattr(args, flag, None) is not None:
+                raise CLIError(f"--{flag.replace('_', '-')} applies with --model only")
+        return get_system(args.system, closed_loop=closed_loop)
+    if args.system != DEFAULT_SYSTEM:
+        raise CLIError("give --system or --model, not both")
+    import jilqr.mujoco
+
+    locked = {}
+    if args.locked:
+        for item in args.locked.split(","):
+            name, sep, value = item.partition("=")
+            if not sep:
+                raise CLIError(f"--locked: expected JOINT=VALUE[,...], got {item!r}")
+            locked[name.strip()] = _floats("--locked", value, 1)[0]
+    try:
+        model = jilqr.mujoco.load(args.model, backend=args.backend, substeps=args.substeps, locked=locked,
+                                  meshes=False)
+        target = None if args.target is None else _floats("--target", args.target, 3)
+        goal = None if args.goal_qpos is None else _floats("--goal-qpos", args.goal_qpos, model.nq)
+        return jilqr.mujoco.task_system(model, site=args.site, body=args.body, target=target, goal_qpos=goal,
+                                        horizon=args.horizon or 100, goal_tol=args.goal_tol)
+    except (ValueError, FileNotFoundError) as e:
+        raise CLIError(f"--model {args.model}: {e}") from None
 
 
 def plant_flags(sp, *, sweep: bool) -> None:

@@ -13,11 +13,11 @@ from ._common import (
     get_bounds,
     get_horizon,
     get_problem,
-    get_system,
     initial_inputs,
     paper_note,
     problem_flags,
     setup_jax,
+    system_from_args,
 )
 
 
@@ -28,7 +28,7 @@ def run(args) -> int:
 
     import jilqr
 
-    s = get_system(args.system)
+    s = system_from_args(args)
     cost, problem = get_problem(s, args.cost)
     if args.derivatives != "autodiff":
         problem = dataclasses.replace(problem, derivatives=args.derivatives)

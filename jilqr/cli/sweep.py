@@ -38,13 +38,13 @@ from ._common import (
     get_max_steps,
     get_plant,
     get_problem,
-    get_system,
     initial_inputs,
     mpc_options,
     parse_plant_scale,
     plant_flags,
     plant_params,
     setup_jax,
+    system_from_args,
 )
 
 
@@ -83,7 +83,7 @@ def _resolve(args) -> dict:
     Raises `CLIError` for a flag that does not apply."""
     import jax.numpy as jnp
 
-    s = get_system(args.system, closed_loop=True)
+    s = system_from_args(args, closed_loop=True)
     cost, problem = get_problem(s, args.cost)
     horizon = get_horizon(args.horizon, s.mpc.horizon)
     dtype = jnp.float32 if args.float32 else jnp.float64

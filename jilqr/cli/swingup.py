@@ -23,7 +23,6 @@ from ._common import (
     get_max_steps,
     get_plant,
     get_problem,
-    get_system,
     initial_inputs,
     mpc_options,
     paper_note,
@@ -32,6 +31,7 @@ from ._common import (
     plant_params,
     problem_flags,
     setup_jax,
+    system_from_args,
 )
 
 
@@ -46,7 +46,7 @@ def run(args) -> int:
     from jilqr import plot
     from jilqr._progress import ProgressBar
 
-    s = get_system(args.system, closed_loop=True)
+    s = system_from_args(args, closed_loop=True)
     cost, problem = get_problem(s, args.cost)
     N = get_horizon(args.horizon, s.mpc.horizon)
     S = get_max_steps(s, args.max_steps, N)

@@ -1,0 +1,95 @@
+"""The MJX dynamics backend: MuJoCo's accelerations (``mjx.forward``, constraints and contacts
+included) and forward kinematics, for any model that MJX compiles."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import warnings
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+from ._source import ModelError
+
+try:
+    import mujoco
+    from mujoco import mjx
+except ImportError:  # the optional extra is not installed: `jilqr.mujoco.load` says so
+    mujoco = None  # type: ignore[assignment]
+    mjx = None  # type: ignore[assignment]
+
+
+class MJXParams(NamedTuple):
+    """The model fields that the MJX backend's dynamics read from ``params``.
+
+    Attributes:
+        body_mass: (nbody,) body masses [kg].
+        dof_damping: (nv,) joint damping.
+    """
+
+    body_mass: Any
+    dof_damping: Any
+
+
+class Kinematics(NamedTuple):
+    """World poses of the bodies and sites (MuJoCo's ``xpos``, ``xmat``, ``site_xpos``,
+    ``site_xmat``): (nbody, 3), (nbody, 3, 3), (nsite, 3), (nsite, 3, 3)."""
+
+    xpos: Any
+    xmat: Any
+    site_xpos: Any
+    site_xmat: Any
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MJXBackend:
+    """MJX's ``forward`` and ``kinematics`` on a compiled model. Hashed by identity."""
+
+    mj_model: Any
+    mjx_model: Any
+
+    name = "mjx"
+
+    @classmethod
+    def from_mjmodel(cls, m, name: str) -> "MJXBackend":
+        # jilqr integrates itself (the Model's integrator), so MJX's own integrator setting
+        # does not matter: put_model refuses some that jilqr follows
+        m2 = copy.copy(m)
+        m2.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+        try:
+            with warnings.catch_warnings():  # MJX's advice on meshes for its collision detection
+                warnings.filterwarnings("ignore", message="Mesh .* has a coplanar face", category=UserWarning)
+                return cls(m, mjx.put_model(m2))
+        except NotImplementedError as e:
+            raise ModelError(f"jilqr.mujoco.load: MJX does not support {e} in {name}; remove it from the model, "
+                             "or use backend='rigid' where the model allows") from e
+
+    def default_params(self, dtype=None) -> MJXParams:
+        dtype = dtype or jnp.asarray(0.0).dtype
+        return MJXParams(jnp.asarray(self.mj_model.body_mass, dtype), jnp.asarray(self.mj_model.dof_damping, dtype))
+
+    def _model(self, params):
+        m = self.mjx_model
+        if params is not None:
+            m = m.replace(body_mass=jnp.asarray(params.body_mass, m.body_mass.dtype),
+                          dof_damping=jnp.asarray(params.dof_damping, m.dof_damping.dtype))
+        return m
+
+    def qacc(self, params, qpos, qvel, ctrl, diag=None):
+        """(nv,) accelerations of ``mjx.forward``; with `diag` (nv,), those of
+        ``(M + diag(diag)) qacc = M qacc_forward`` (the implicit integrators' velocity step)."""
+        m = self._model(params)
+        d = mjx.forward(m, mjx.make_data(m).replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        qacc = d.qacc.astype(qvel.dtype)
+        if diag is None:
+            return qacc
+        M = mjx.full_m(m, d).astype(qvel.dtype)
+        return jnp.linalg.solve(M + jnp.diag(diag), M @ qacc)
+
+    def kinematics(self, params, qpos) -> Kinematics:
+        m = self._model(params)
+        d = mjx.kinematics(m, mjx.make_data(m).replace(qpos=qpos))
+        dt = qpos.dtype
+        return Kinematics(d.xpos.astype(dt), d.xmat.astype(dt), d.site_xpos.astype(dt), d.site_xmat.astype(dt))
+
