@@ -1,0 +1,1 @@
+"""MuJoCo models for jilqr (placeholder of the rigid branch; replaced at merge)."""
