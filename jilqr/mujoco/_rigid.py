@@ -264,10 +264,6 @@ def _check_supported(m):
             _refuse(f"opt.{field}", "fluid forces")
     if m.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_SLEEP):
         _refuse("the sleep enable flag", "sleeping trees freeze")
-    if m.na > 0:
-        _refuse("actuator activations", f"na = {m.na}")
-    if m.nu != m.nactuator:
-        _refuse("actuators with several controls", f"nu = {m.nu}, nactuator = {m.nactuator}")
     for i in range(m.nactuator):
         aname = f"actuator {_name(m, obj.mjOBJ_ACTUATOR, i)}"
         trn = int(m.actuator_trntype[i])
@@ -289,6 +285,12 @@ def _check_supported(m):
         for field in ("actuator_damping", "actuator_armature", "actuator_dampingpoly"):
             if hasattr(m, field) and np.any(getattr(m, field)[i] != 0):
                 _refuse(aname, f"{field.removeprefix('actuator_')} on the actuator")
+        if m.actuator_actnum[i] or m.actuator_ctrlnum[i] != 1 or m.actuator_outnum[i] != 1:
+            _refuse(aname, "activation states or several controls or outputs")
+    if m.na > 0:
+        _refuse("actuator activations", f"na = {m.na}")
+    if m.nu != m.nactuator:
+        _refuse("actuators with several controls", f"nu = {m.nu}, nactuator = {m.nactuator}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -358,8 +360,10 @@ class RigidBackend:
         """
         _check_supported(m)
         nbody, nv, nu = m.nbody, m.nv, m.nu
-        disabled = m.opt.disableflags
         bit = mujoco.mjtDisableBit
+
+        def off(flag):
+            return bool(m.opt.disableflags & int(flag))
 
         body_joints = []
         for b in range(nbody):
@@ -412,30 +416,26 @@ class RigidBackend:
         spring = [
             j
             for j in range(m.njnt)
-            if int(m.jnt_type[j]) in (_HINGE, _SLIDE) and m.jnt_stiffness[j] != 0 and not disabled & int(bit.mjDSBL_SPRING)
+            if int(m.jnt_type[j]) in (_HINGE, _SLIDE) and m.jnt_stiffness[j] != 0 and not off(bit.mjDSBL_SPRING)
         ]
         quats = [j for j in range(m.njnt) if int(m.jnt_type[j]) in (_BALL, _FREE)]
         quat_qadr = np.array([m.jnt_qposadr[j] + (3 if m.jnt_type[j] == _FREE else 0) for j in quats], np.int64)
         quat_dofadr = np.array([m.jnt_dofadr[j] + (3 if m.jnt_type[j] == _FREE else 0) for j in quats], np.int64)
 
         act_jnt = np.array(m.actuator_trnid[:, 0], dtype=np.int64) if nu else np.zeros(0, np.int64)
-        clamp = not disabled & int(bit.mjDSBL_CLAMPCTRL)
+        clamp = not off(bit.mjDSBL_CLAMPCTRL)
         ctrl_limited = np.array(m.actuator_ctrllimited, dtype=bool) & clamp
         force_limited = np.array(m.actuator_forcelimited, dtype=bool)
         inf = np.inf
-        enabled = np.array(
-            [
-                0.0 if 0 <= m.actuator_group[i] <= 30 and m.opt.disableactuator & (1 << int(m.actuator_group[i])) else 1.0
-                for i in range(nu)
-            ]
-        )
+        group = [int(g) for g in m.actuator_group]
+        enabled = np.array([0.0 if 0 <= g <= 30 and m.opt.disableactuator & (1 << g) else 1.0 for g in group])
         dof_frc_lo = np.full(nv, -inf)
         dof_frc_hi = np.full(nv, inf)
         for j in range(m.njnt):
             if m.jnt_actfrclimited[j]:
                 dof_frc_lo[m.jnt_dofadr[j]], dof_frc_hi[m.jnt_dofadr[j]] = m.jnt_actfrcrange[j]
 
-        gravity = np.zeros(3) if disabled & int(bit.mjDSBL_GRAVITY) else np.array(m.opt.gravity, dtype=np.float64)
+        gravity = np.zeros(3) if off(bit.mjDSBL_GRAVITY) else np.array(m.opt.gravity, dtype=np.float64)
         defaults = RigidParams(
             body_mass=np.array(m.body_mass, dtype=np.float64),
             body_inertia=np.array(m.body_inertia, dtype=np.float64),
@@ -469,7 +469,7 @@ class RigidBackend:
             spring_qadr=np.array([m.jnt_qposadr[j] for j in spring], np.int64),
             spring_k=np.array([m.jnt_stiffness[j] for j in spring], np.float64),
             spring_ref=np.array([m.qpos_spring[m.jnt_qposadr[j]] for j in spring], np.float64),
-            damper=not disabled & int(bit.mjDSBL_DAMPER),
+            damper=not off(bit.mjDSBL_DAMPER),
             quat_qadr=quat_qadr,
             quat_dofadr=quat_dofadr,
             act_dof=np.array(m.jnt_dofadr[act_jnt], dtype=np.int64),
@@ -483,7 +483,7 @@ class RigidBackend:
             act_force_lo=np.where(force_limited, m.actuator_forcerange[:, 0], -inf),
             act_force_hi=np.where(force_limited, m.actuator_forcerange[:, 1], inf),
             act_enabled=enabled.reshape(nu),
-            actuation=not disabled & int(bit.mjDSBL_ACTUATION),
+            actuation=not off(bit.mjDSBL_ACTUATION),
             dof_frc_lo=dof_frc_lo,
             dof_frc_hi=dof_frc_hi,
             defaults=defaults,

@@ -1,0 +1,203 @@
+"""The rigid-body backend (`jilqr.mujoco._rigid`) on a 7-DoF Panda arm, against pinocchio.
+
+The arm is the Franka Panda of example-robot-data (the URDF of the `bench` extra's
+`example-robot-data`), fingers locked by pinocchio's `buildReducedModel`, written to an MJCF
+from pinocchio's own joint placements and inertias (so both sides hold the same model, with
+no armature, damping or joint limits). Timed, 100 stages vmapped, on this machine's CPU:
+
+- ``forward``: `RigidBackend.qacc`;
+- three ways to get ``∂qacc/∂(qpos, qvel, ctrl)`` with `jax.jacfwd`:
+  - ``jacfwd_autodiff``: JAX differentiates the whole `qacc` (kinematics, CRBA, Cholesky, solve);
+  - ``jacfwd_rnea_autodiff``: a `custom_jvp` that differentiates only the RNEA residual at the
+    solved qacc, by forward-mode autodiff of the kinematics and the sweeps, and reuses M's factor;
+  - ``jacfwd_analytical``: the module's rule (the same residual, with the motion axes' and the
+    inertias' tangents written analytically: no derivative of the kinematics);
+- ``pinocchio``: `pinocchio.computeABADerivatives` in a Python loop over the 100 stages.
+
+For each: compile seconds (`jax.jit(...).lower(...).compile()`) and the round-robin median of
+the run. The results go to benchmarks/results/bench_rigid.json.
+
+Run: ``python benchmarks/bench_rigid.py`` (needs the `bench` extra: pin, example-robot-data).
+"""
+
+from __future__ import annotations
+
+import functools
+import glob
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from _harness import compiled, round_robin, write_result
+
+from jilqr.mujoco._rigid import RigidBackend
+
+STAGES = 100
+
+
+def panda_urdf() -> str:
+    """The path of example-robot-data's panda.urdf inside this environment."""
+    pattern = os.path.join(
+        sys.prefix, "lib", "python*", "site-packages", "cmeel.prefix", "share", "example-robot-data",
+        "robots", "panda_description", "urdf", "panda.urdf",
+    )
+    found = glob.glob(pattern)
+    if not found:
+        raise FileNotFoundError(f"no panda.urdf under {pattern}: install the bench extra")
+    return found[0]
+
+
+def panda_models():
+    """(pinocchio model with the fingers locked, the MJCF string of the same 7-link arm)."""
+    import pinocchio as pin
+
+    full = pin.buildModelFromUrdf(panda_urdf())
+    fingers = [full.getJointId(n) for n in full.names if "finger" in n]
+    model = pin.buildReducedModel(full, fingers, pin.neutral(full))
+    model.armature[:] = 0.0
+    model.damping[:] = 0.0
+    def num(values):
+        return " ".join(f"{float(v):.17g}" for v in values)
+
+    bodies, closing = [], []
+    for i in range(1, model.njoints):
+        placement = model.jointPlacements[i]
+        x, y, z, w = pin.Quaternion(placement.rotation).coeffs()
+        inertia = model.inertias[i]
+        full_inertia = inertia.inertia
+        axis = {"JointModelRX": "1 0 0", "JointModelRY": "0 1 0", "JointModelRZ": "0 0 1"}[model.joints[i].shortname()]
+        fi = [full_inertia[0, 0], full_inertia[1, 1], full_inertia[2, 2], full_inertia[0, 1], full_inertia[0, 2],
+              full_inertia[1, 2]]
+        bodies.append(
+            f'<body name="link{i}" pos="{num(placement.translation)}" quat="{num([w, x, y, z])}">'
+            f'<joint name="joint{i}" axis="{axis}"/>'
+            f'<inertial pos="{num(inertia.lever)}" mass="{float(inertia.mass):.17g}" fullinertia="{num(fi)}"/>'
+        )
+        closing.append("</body>")
+    hand = '<site name="hand" pos="0 0 0.107"/>'
+    motors = "".join(f'<motor joint="joint{i}"/>' for i in range(1, model.njoints))
+    xml = (
+        '<mujoco model="panda_from_pinocchio"><compiler angle="radian"/>'
+        '<option gravity="0 0 -9.81"/><worldbody>'
+        + "".join(bodies) + hand + "".join(closing)
+        + f"</worldbody><actuator>{motors}</actuator></mujoco>"
+    )
+    return model, xml
+
+
+def rnea_autodiff_qacc(backend):
+    """A `qacc` whose `custom_jvp` differentiates the RNEA residual by forward-mode autodiff of
+    the whole O(n) RNEA, kinematics included (the first-step variant measured against the
+    module's analytical tangents)."""
+
+    @jax.custom_jvp
+    def qacc(params, qpos, qvel, ctrl, diag):
+        return backend._qacc_plain(params, qpos, qvel, ctrl, diag)
+
+    @qacc.defjvp
+    def qacc_jvp(primals, tangents):
+        params, qpos, qvel, ctrl, diag = primals
+        _, _, factor, a = backend._solve_parts(*primals)
+
+        def residual(params, qpos, qvel, ctrl, diag):
+            frames = backend._frames(qpos)
+            inertia6 = backend._inertia6(params, frames)
+            return (
+                backend._rnea(frames.cdof, inertia6, qvel, a)
+                + (params.dof_armature + diag) * a
+                - backend._passive(params, qpos, qvel)
+                - backend._actuator(qpos, qvel, ctrl)
+            )
+
+        _, dres = jax.jvp(residual, primals, tangents)
+        return a, -jax.scipy.linalg.cho_solve((factor, True), dres)
+
+    return lambda params, qpos, qvel, ctrl: qacc(params, qpos, qvel, ctrl, jnp.zeros_like(qvel))
+
+
+def main():
+    import pinocchio as pin
+
+    pmodel, xml = panda_models()
+    m = mujoco.MjModel.from_xml_string(xml)
+    backend = RigidBackend.from_mjmodel(m)
+    params = backend.default_params()
+    rng = np.random.default_rng(0)
+    qpos = rng.uniform(-1.0, 1.0, (STAGES, m.nq))
+    qvel = rng.normal(size=(STAGES, m.nv))
+    ctrl = rng.normal(size=(STAGES, m.nu)) * 5.0
+
+    # The same arm on both sides: MuJoCo C, pinocchio's ABA and the backend.
+    pdata = pmodel.createData()
+    d = mujoco.MjData(m)
+    err_mj, err_pin = 0.0, 0.0
+    for k in range(5):
+        d.qpos[:], d.qvel[:], d.ctrl[:] = qpos[k], qvel[k], ctrl[k]
+        mujoco.mj_forward(m, d)
+        ours = np.asarray(backend.qacc(params, qpos[k], qvel[k], ctrl[k]))
+        err_mj = max(err_mj, float(np.abs(ours - d.qacc).max()))
+        err_pin = max(err_pin, float(np.abs(pin.aba(pmodel, pdata, qpos[k], qvel[k], ctrl[k]) - d.qacc).max()))
+
+    forward = jax.vmap(backend.qacc, in_axes=(None, 0, 0, 0))
+    argnums = (1, 2, 3)
+    variants = {
+        "jacfwd_autodiff": backend.qacc_autodiff,
+        "jacfwd_rnea_autodiff": rnea_autodiff_qacc(backend),
+        "jacfwd_analytical": backend.qacc,
+    }
+    jacobians = {k: jax.vmap(jax.jacfwd(f, argnums=argnums), in_axes=(None, 0, 0, 0)) for k, f in variants.items()}
+    args = (params, jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(ctrl))
+
+    compile_s, executables = {}, {}
+    for name, fn in {"forward": forward, **jacobians}.items():
+        executables[name], compile_s[name] = compiled(fn, *args)
+
+    ref = executables["jacfwd_autodiff"](*args)
+    agree = {
+        k: float(max(jnp.abs(a - b).max() for a, b in zip(executables[k](*args), ref, strict=True)))
+        for k in jacobians
+    }
+
+    # pinocchio's analytical ABA derivatives, one stage at a time from Python.
+    def pinocchio_loop(*_):
+        for k in range(STAGES):
+            pin.computeABADerivatives(pmodel, pdata, qpos[k], qvel[k], ctrl[k])
+        return pdata.ddq_dq
+
+    candidates = {name: functools.partial(executables[name]) for name in executables}
+    candidates["pinocchio"] = pinocchio_loop
+    rr = round_robin(candidates, *args, rounds=21, warmup=2)
+
+    rows = {
+        name: {"compile_s": compile_s.get(name), "run_ms": rr.median[name] * 1e3, "min_ms": rr.min[name] * 1e3}
+        for name in candidates
+    }
+    result = {
+        "stages": STAGES,
+        "model": {"nq": m.nq, "nv": m.nv, "nu": m.nu, "nbody": m.nbody},
+        "qacc_vs_mujoco_max_abs": err_mj,
+        "pinocchio_aba_vs_mujoco_max_abs": err_pin,
+        "jacobian_vs_autodiff_max_abs": agree,
+        "rows": rows,
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "pinocchio": pin.__version__,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    path = write_result("bench_rigid", result)
+    print(f"{'':24s} {'compile s':>10s} {'run ms':>9s}")
+    for name, row in rows.items():
+        c = "" if row["compile_s"] is None else f"{row['compile_s']:.2f}"
+        print(f"{name:24s} {c:>10s} {row['run_ms']:9.3f}")
+    print(f"qacc vs MuJoCo {err_mj:.1e}, pinocchio ABA vs MuJoCo {err_pin:.1e}, Jacobians vs autodiff {agree}")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
