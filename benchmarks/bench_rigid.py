@@ -12,6 +12,8 @@ no armature, damping or joint limits). Timed, 100 stages vmapped, on this machin
     solved qacc, by forward-mode autodiff of the kinematics and the sweeps, and reuses M's factor;
   - ``jacfwd_analytical``: the module's rule (the same residual, with the motion axes' and the
     inertias' tangents written analytically: no derivative of the kinematics);
+  - ``qacc_derivatives``: the module's explicit Jacobians (2 nv residual columns, ∂force/∂ctrl,
+    one solve), equal to the others here because the Panda has hinges only;
 - ``pinocchio``: `pinocchio.computeABADerivatives` in a Python loop over the 100 stages.
 
 For each: compile seconds (`jax.jit(...).lower(...).compile()`) and the round-robin median of
@@ -34,7 +36,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from _harness import compiled, round_robin, write_result
+from _harness import compiled, round_robin, timeit, write_result
 
 from jilqr.mujoco._rigid import RigidBackend
 
@@ -152,6 +154,8 @@ def main():
         "jacfwd_analytical": backend.qacc,
     }
     jacobians = {k: jax.vmap(jax.jacfwd(f, argnums=argnums), in_axes=(None, 0, 0, 0)) for k, f in variants.items()}
+    # The module's explicit tangent-space Jacobians: nv + nv residual columns and one solve.
+    jacobians["qacc_derivatives"] = jax.vmap(lambda *a: backend.qacc_derivatives(*a)[1:], in_axes=(None, 0, 0, 0))
     args = (params, jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(ctrl))
 
     compile_s, executables = {}, {}
@@ -173,9 +177,17 @@ def main():
     candidates = {name: functools.partial(executables[name]) for name in executables}
     candidates["pinocchio"] = pinocchio_loop
     rr = round_robin(candidates, *args, rounds=21, warmup=2)
+    # Back to back as well: on a loaded shared machine the interleaved medians carry the
+    # scheduler's hand-offs between the XLA worker and the caller; the minima and these do not.
+    isolated = {name: timeit(fn, *args, repeat=21) for name, fn in candidates.items()}
 
     rows = {
-        name: {"compile_s": compile_s.get(name), "run_ms": rr.median[name] * 1e3, "min_ms": rr.min[name] * 1e3}
+        name: {
+            "compile_s": compile_s.get(name),
+            "run_ms": rr.median[name] * 1e3,
+            "min_ms": rr.min[name] * 1e3,
+            "back_to_back_ms": isolated[name] * 1e3,
+        }
         for name in candidates
     }
     result = {
@@ -191,10 +203,10 @@ def main():
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     path = write_result("bench_rigid", result)
-    print(f"{'':24s} {'compile s':>10s} {'run ms':>9s}")
+    print(f"{'':24s} {'compile s':>10s} {'run ms':>9s} {'min ms':>9s} {'b2b ms':>9s}")
     for name, row in rows.items():
         c = "" if row["compile_s"] is None else f"{row['compile_s']:.2f}"
-        print(f"{name:24s} {c:>10s} {row['run_ms']:9.3f}")
+        print(f"{name:24s} {c:>10s} {row['run_ms']:9.3f} {row['min_ms']:9.3f} {row['back_to_back_ms']:9.3f}")
     print(f"qacc vs MuJoCo {err_mj:.1e}, pinocchio ABA vs MuJoCo {err_pin:.1e}, Jacobians vs autodiff {agree}")
     print(f"wrote {path}")
 

@@ -126,6 +126,7 @@ def programs(hand):
         "jacfwd": jax.jit(jax.jacfwd(backend.qacc, argnums=argnums)),
         "jacrev": jax.jit(jax.jacrev(backend.qacc, argnums=argnums)),
         "jacfwd_autodiff": jax.jit(jax.jacfwd(backend.qacc_autodiff, argnums=argnums)),
+        "derivatives": jax.jit(backend.qacc_derivatives),
     }
 
 
@@ -231,6 +232,39 @@ def test_quaternion_tangent_is_the_body_frame_rotation(hand):
 
     fd = (rotated(1e-6) - rotated(-1e-6)) / 2e-6
     np.testing.assert_allclose(jvp, fd, rtol=0, atol=1e-7 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("zero_angular_velocity", [True, False])
+def test_tangent_space_derivatives(hand, programs, zero_angular_velocity):
+    """`qacc_derivatives` against jacfwd of qacc through ``retract`` (jilqr.manifolds, MuJoCo's
+    convention) and against central differences through MuJoCo's own `mj_integratePos`."""
+    from jilqr.manifolds import mujoco_state
+
+    m, backend = hand
+    params = backend.default_params()
+    qpos, qvel, ctrl = _hand_state(m, zero_angular_velocity)
+    manifold = mujoco_state([int(t) for t in m.jnt_type], m.nv)
+    x = jnp.concatenate([jnp.asarray(qpos), jnp.asarray(qvel)])
+
+    def along(delta):
+        y = manifold.retract(x, jnp.concatenate([delta, jnp.zeros(m.nv)]))
+        return backend.qacc(params, y[: m.nq], qvel, ctrl)
+
+    qacc, dq, dv, du = programs["derivatives"](params, qpos, qvel, ctrl)
+    np.testing.assert_allclose(qacc, programs["qacc"](params, qpos, qvel, ctrl), rtol=1e-14, atol=1e-12)
+    reference = jax.jit(jax.jacfwd(along))(jnp.zeros(m.nv))
+    jac = programs["jacfwd"](params, qpos, qvel, ctrl)
+    scale = np.abs(reference).max()
+    np.testing.assert_allclose(dq, reference, rtol=0, atol=1e-11 * scale)
+    np.testing.assert_allclose(dv, jac[1], rtol=0, atol=1e-11 * np.abs(jac[1]).max())
+    np.testing.assert_allclose(du, jac[2], rtol=0, atol=1e-11 * np.abs(jac[2]).max())
+
+    def integrated(delta):
+        q = qpos.copy()
+        mujoco.mj_integratePos(m, q, delta, 1.0)
+        return programs["qacc"](params, q, qvel, ctrl)
+
+    np.testing.assert_allclose(dq, _central_difference(integrated, np.zeros(m.nv)), rtol=0, atol=1e-7 * scale)
 
 
 def test_parameter_gradients(hand):

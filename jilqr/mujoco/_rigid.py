@@ -118,7 +118,6 @@ class _Frames(NamedTuple):
     """What the dynamics need from the kinematics of one configuration."""
 
     xpos: jax.Array  # (nbody, 3)
-    xquat: jax.Array  # (nbody, 4), normalized
     xmat: jax.Array  # (nbody, 3, 3)
     cdof: jax.Array  # (nv, 6) motion axes, world coordinates at the origin
 
@@ -149,13 +148,6 @@ def _quat_mul(p, q):
     )
 
 
-def _quat_rotate(q, v):
-    """q v q* for a unit quaternion: v + 2w (u × v) + 2 u × (u × v)."""
-    w, u = q[..., :1], q[..., 1:]
-    t = 2.0 * jnp.cross(u, v)
-    return v + w * t + jnp.cross(u, t)
-
-
 def _normalize(q):
     return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
 
@@ -182,6 +174,11 @@ def _np_quat_to_mat(q):
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
+def _np_skew(v):
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
 def _skew(v):
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     zero = jnp.zeros_like(x)
@@ -202,13 +199,6 @@ def _cross_force(v, f):
     w, vl = v[..., :3], v[..., 3:]
     n, fl = f[..., :3], f[..., 3:]
     return jnp.concatenate([jnp.cross(w, n) + jnp.cross(vl, fl), jnp.cross(w, fl)], axis=-1)
-
-
-def _motion_cross_matrix(v):
-    """The (…, 6, 6) matrix of ``m ↦ v ×m m``."""
-    w, vl = _skew(v[..., :3]), _skew(v[..., 3:])
-    zero = jnp.zeros_like(w)
-    return jnp.concatenate([jnp.concatenate([w, zero], -1), jnp.concatenate([vl, w], -1)], axis=-2)
 
 
 # --- the backend -------------------------------------------------------------------------
@@ -308,13 +298,13 @@ class RigidBackend:
     nsite: int
     body_parentid: np.ndarray
     body_pos: np.ndarray
-    body_quat: np.ndarray
+    body_mat: np.ndarray  # (nbody, 3, 3) body_quat as a rotation matrix
     body_iquat_mat: np.ndarray  # (nbody, 3, 3) rotation of the principal-axes frame in the body frame
     body_joints: tuple  # per body, a tuple of _Joint
     dof_bodyid: np.ndarray
     site_bodyid: np.ndarray
     site_pos: np.ndarray
-    site_quat: np.ndarray
+    site_mat: np.ndarray
     anc_dof: np.ndarray  # (nbody, nv): dof j moves body b (body(j) is b or an ancestor)
     subtree: np.ndarray  # (nbody, nbody): [c, b] = b is in the subtree of c
     before: np.ndarray  # (nv, nv): [j, k] = dof k moves the frame that dof j's axis is fixed in
@@ -452,13 +442,13 @@ class RigidBackend:
             nsite=m.nsite,
             body_parentid=parent,
             body_pos=np.array(m.body_pos, dtype=np.float64),
-            body_quat=np.array(m.body_quat, dtype=np.float64),
+            body_mat=_np_quat_to_mat(m.body_quat),
             body_iquat_mat=_np_quat_to_mat(m.body_iquat),
             body_joints=tuple(body_joints),
             dof_bodyid=dof_body,
             site_bodyid=np.array(m.site_bodyid, dtype=np.int64),
             site_pos=np.array(m.site_pos, dtype=np.float64),
-            site_quat=np.array(m.site_quat, dtype=np.float64),
+            site_mat=_np_quat_to_mat(m.site_quat).reshape(m.nsite, 3, 3),
             anc_dof=anc_dof.astype(np.float64),
             subtree=anc_body.T.astype(np.float64),
             before=before.astype(np.float64),
@@ -543,48 +533,50 @@ class RigidBackend:
     # --- kinematics ----------------------------------------------------------------------
 
     def _frames(self, qpos) -> _Frames:
-        """Forward kinematics (MuJoCo's `mj_kinematics`) and the motion axes (`mj_comPos`)."""
+        """Forward kinematics (MuJoCo's `mj_kinematics`, with rotation matrices where MuJoCo
+        composes quaternions: the same poses to rounding, in fewer operations) and the motion
+        axes (`mj_comPos`)."""
         dtype = qpos.dtype
         c = functools.partial(jnp.asarray, dtype=dtype)
         xpos = [c(np.zeros(3))]
-        xquat = [c(np.array([1.0, 0.0, 0.0, 0.0]))]
+        xmat = [c(np.eye(3))]
         axes = []  # (joint, body, anchor, axis)
         for b in range(1, self.nbody):
             joints = self.body_joints[b]
             if len(joints) == 1 and joints[0].type == _FREE:
                 a = joints[0].qposadr
                 p = qpos[a : a + 3]
-                quat = _normalize(qpos[a + 3 : a + 7])
+                rot = _quat_to_mat(_normalize(qpos[a + 3 : a + 7]))
                 axes.append((joints[0], b, p, None))
             else:
                 pid = self.body_parentid[b]
                 if pid:
-                    p = xpos[pid] + _quat_rotate(xquat[pid], c(self.body_pos[b]))
-                    quat = _quat_mul(xquat[pid], c(self.body_quat[b]))
+                    p = xpos[pid] + xmat[pid] @ c(self.body_pos[b])
+                    rot = xmat[pid] @ c(self.body_mat[b])
                 else:
                     p = c(self.body_pos[b])
-                    quat = c(self.body_quat[b])
+                    rot = c(self.body_mat[b])
                 for jnt in joints:
-                    axis = _quat_rotate(quat, c(jnt.axis))
-                    anchor = _quat_rotate(quat, c(jnt.pos)) + p
+                    offset = bool(np.any(jnt.pos != 0))
+                    axis = rot @ c(jnt.axis)
+                    anchor = rot @ c(jnt.pos) + p if offset else p
                     a = jnt.qposadr
                     if jnt.type == _SLIDE:
                         p = p + axis * (qpos[a] - jnt.qpos0)
                     else:
                         if jnt.type == _BALL:
-                            local = _normalize(qpos[a : a + 4])
+                            local = _quat_to_mat(_normalize(qpos[a : a + 4]))
                         else:
-                            half = 0.5 * (qpos[a] - jnt.qpos0)
-                            local = jnp.concatenate([jnp.cos(half)[None], jnp.sin(half) * c(jnt.axis)])
-                        quat = _quat_mul(quat, local)
-                        p = anchor - _quat_rotate(quat, c(jnt.pos))
+                            angle = qpos[a] - jnt.qpos0
+                            k = _np_skew(jnt.axis)
+                            local = c(np.eye(3)) + jnp.sin(angle) * c(k) + (1.0 - jnp.cos(angle)) * c(k @ k)
+                        rot = rot @ local
+                        p = anchor - rot @ c(jnt.pos) if offset else p
                     axes.append((jnt, b, anchor, axis))
-                quat = _normalize(quat)
             xpos.append(p)
-            xquat.append(quat)
+            xmat.append(rot)
         xpos = jnp.stack(xpos)
-        xquat = jnp.stack(xquat)
-        xmat = _quat_to_mat(xquat)
+        xmat = jnp.stack(xmat)
         rows = []
         zero3 = c(np.zeros(3))
         eye = c(np.eye(3))
@@ -599,7 +591,7 @@ class RigidBackend:
                 frame = xmat[b].T  # rows: the body axes in world coordinates
                 rows.append(jnp.concatenate([frame, jnp.cross(anchor[None, :], frame)], axis=1))
         cdof = jnp.concatenate(rows, axis=0) if rows else jnp.zeros((0, 6), dtype)
-        return _Frames(xpos, xquat, xmat, cdof)
+        return _Frames(xpos, xmat, cdof)
 
     def kinematics(self, params: RigidParams, qpos) -> Kinematics:
         """Body and site poses, equal to MuJoCo's `mj_kinematics`.
@@ -621,7 +613,7 @@ class RigidBackend:
         dtype = frames.xpos.dtype
         bid = self.site_bodyid
         site_xpos = frames.xpos[bid] + jnp.einsum("sij,sj->si", frames.xmat[bid], jnp.asarray(self.site_pos, dtype))
-        site_xmat = _quat_to_mat(_normalize(_quat_mul(frames.xquat[bid], jnp.asarray(self.site_quat, dtype))))
+        site_xmat = frames.xmat[bid] @ jnp.asarray(self.site_mat, dtype)
         return Kinematics(frames.xpos, frames.xmat, site_xpos, site_xmat)
 
     # --- dynamics pieces -----------------------------------------------------------------
@@ -652,6 +644,39 @@ class RigidBackend:
         momentum = jnp.einsum("bij,bj->bi", inertia6, cvel)
         force = jnp.einsum("bij,bj->bi", inertia6, cacc) + _cross_force(cvel, momentum)
         return jnp.sum(cdof * (anc.T @ force), axis=-1)
+
+    def _rnea_tangent(self, cdof, inertia6, qvel, qacc, dcdof, body_shift, dinertia6, dqvel):
+        """The tangent of `_rnea` at fixed qacc, given the tangents of the motion axes (dcdof),
+        of the bodies' placements (body_shift: each body's displacement as a motion; a spatial
+        inertia moves as ``dI = s ×f I - I s ×m``), of the inertial parameters (dinertia6) and
+        of qvel. Forward-mode of `_rnea` written out, so that dI is never formed."""
+        dtype = cdof.dtype
+        anc = jnp.asarray(self.anc_dof, dtype)
+        before = jnp.asarray(self.before, dtype)
+        qd, dqd = qvel[:, None], dqvel[:, None]
+        vj = cdof * qd
+        dvj = dcdof * qd + cdof * dqd
+        cvel, dcvel = anc @ vj, anc @ dvj
+        vb, dvb = before @ vj, before @ dvj
+        cdof_dot = _cross_motion(vb, cdof)
+        dcdof_dot = _cross_motion(dvb, cdof) + _cross_motion(vb, dcdof)
+        acc0 = jnp.concatenate([jnp.zeros(3, dtype), -jnp.asarray(self.gravity, dtype)])
+        cacc = acc0 + anc @ (cdof * qacc[:, None] + cdof_dot * qd)
+        dcacc = anc @ (dcdof * qacc[:, None] + dcdof_dot * qd + cdof_dot * dqd)
+
+        def apply(inertia, v):
+            return jnp.einsum("bij,bj->bi", inertia, v)
+
+        ia = apply(inertia6, cacc)
+        h = apply(inertia6, cvel)
+        f = ia + _cross_force(cvel, h)
+        dia = _cross_force(body_shift, ia) + apply(inertia6, dcacc - _cross_motion(body_shift, cacc))
+        dh = _cross_force(body_shift, h) + apply(inertia6, dcvel - _cross_motion(body_shift, cvel))
+        if dinertia6 is not None:
+            dia = dia + apply(dinertia6, cacc)
+            dh = dh + apply(dinertia6, cvel)
+        df = dia + _cross_force(dcvel, h) + _cross_force(cvel, dh)
+        return jnp.sum(dcdof * (anc.T @ f) + cdof * (anc.T @ df), axis=-1)
 
     def _mass(self, cdof, inertia6, armature):
         """Composite-rigid-body mass matrix (nv, nv), armature on the diagonal."""
@@ -747,6 +772,62 @@ class RigidBackend:
         """
         return _qacc(self, *self._inputs(params, qpos, qvel, ctrl, diag))
 
+    def qacc_derivatives(self, params: RigidParams, qpos, qvel, ctrl, diag=None):
+        """qacc and its Jacobians in the tangent space, analytically (module docstring).
+
+        The position tangent is the dof-space displacement δ (nv,): hinge and slide
+        coordinates, a free joint's world translation, and rotation vectors in the body frame
+        for ball and free joints (``q ⊗ exp(δ)``, MuJoCo's `mj_integratePos` convention), so
+        that a quaternion's column is ``∂qacc/∂δ``, not a coordinate derivative.
+
+        Args:
+            params, qpos, qvel, ctrl, diag: As in `qacc`.
+
+        Returns:
+            ``(qacc (nv,), dqacc_dq (nv, nv), dqacc_dv (nv, nv), dqacc_du (nv, nu))``; the
+            parameters are held fixed (use `jax.jacfwd` of `qacc` for those).
+        """
+        params, qpos, qvel, ctrl, diag = self._inputs(params, qpos, qvel, ctrl, diag)
+        frames, inertia6, factor, qacc = self._solve_parts(params, qpos, qvel, ctrl, diag)
+        dtype = qacc.dtype
+        nv = self.nv
+        moves = jnp.asarray(self.moves, dtype)
+        anc = jnp.asarray(self.anc_dof, dtype)
+        rows, cols = self._coordinate_rows()
+
+        def column(delta, dqvel):
+            shift = frames.cdof * delta[:, None]
+            dcdof = _cross_motion(moves @ shift, frames.cdof)
+            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, anc @ shift, None, dqvel)
+            # passive and actuator forces depend on hinge and slide coordinates only
+            dqpos = jnp.zeros(self.nq, dtype).at[rows].set(delta[cols], unique_indices=True)
+            _, dforce = jax.jvp(
+                lambda q, v: self._passive(params, q, v) + self._actuator(q, v, ctrl), (qpos, qvel), (dqpos, dqvel)
+            )
+            return drnea - dforce
+
+        eye = jnp.eye(nv, dtype=dtype)
+        zero = jnp.zeros((nv, nv), dtype)
+        residual = jax.vmap(column)(jnp.concatenate([eye, zero]), jnp.concatenate([zero, eye]))  # (2nv, nv)
+        dforce_du = jax.jacfwd(lambda u: self._actuator(qpos, qvel, u))(ctrl)  # (nv, nu)
+        rhs = jnp.concatenate([-residual.T, dforce_du], axis=1)
+        solved = cho_solve((factor, True), rhs)
+        return qacc, solved[:, :nv], solved[:, nv : 2 * nv], solved[:, 2 * nv :]
+
+    def _coordinate_rows(self):
+        """Static (qpos rows, dof columns) of the coordinates that map one to one to dofs."""
+        quat_starts = {int(a) for a in self.quat_qadr}
+        rows, cols = [], []
+        q = dof = 0
+        while q < self.nq:
+            if q in quat_starts:
+                q, dof = q + 4, dof + 3
+            else:
+                rows.append(q)
+                cols.append(dof)
+                q, dof = q + 1, dof + 1
+        return np.array(rows, np.int64), np.array(cols, np.int64)
+
     def qacc_autodiff(self, params: RigidParams, qpos, qvel, ctrl, diag=None) -> jax.Array:
         """`qacc` without the custom derivative rule: JAX differentiates the recursions, the
         factorization and the solve (the reference for the analytical derivatives)."""
@@ -805,23 +886,14 @@ def _qacc_jvp(backend, primals, tangents):
     frames, inertia6, factor, qacc = backend._solve_parts(*primals)
     dtype = qacc.dtype
 
-    # ∂cdof_j along the dof displacement δ: (Σ_k moves[j, k] δ_k cdof_k) ×m cdof_j; a body's
-    # inertia moves with Σ_k anc[b, k] δ_k cdof_k.
+    # ∂cdof_j along the dof displacement δ: (Σ_k moves[j, k] δ_k cdof_k) ×m cdof_j; a body
+    # moves with s_b = Σ_k anc[b, k] δ_k cdof_k, and its inertia with it.
     delta = backend._tangent(qpos, dqpos)
     shift = frames.cdof * delta[:, None]
     dcdof = _cross_motion(jnp.asarray(backend.moves, dtype) @ shift, frames.cdof)
     body_shift = jnp.asarray(backend.anc_dof, dtype) @ shift
-    crm = _motion_cross_matrix(body_shift)
-    crf = -jnp.swapaxes(crm, -1, -2)
-    dinertia6 = crf @ inertia6 - inertia6 @ crm
-    _, dinertia6_params = jax.jvp(lambda p: backend._inertia6(p, frames), (params,), (dparams,))
-    dinertia6 = dinertia6 + dinertia6_params
-
-    _, drnea = jax.jvp(
-        lambda cdof, inertia, v: backend._rnea(cdof, inertia, v, qacc),
-        (frames.cdof, inertia6, qvel),
-        (dcdof, dinertia6, dqvel),
-    )
+    _, dinertia6 = jax.jvp(lambda p: backend._inertia6(p, frames), (params,), (dparams,))
+    drnea = backend._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, body_shift, dinertia6, dqvel)
     _, dforce = jax.jvp(
         lambda p, q, v, u: backend._passive(p, q, v) + backend._actuator(q, v, u),
         (params, qpos, qvel, ctrl),
