@@ -92,13 +92,12 @@ def _random_state(m, rng):
         else:
             qpos[a] = m.qpos0[a] + rng.uniform(-2.0, 2.0)
     qvel = rng.normal(size=m.nv)
-    lo, hi = m.actuator_ctrlrange.T if m.nu else (np.zeros(0), np.zeros(0))
     ctrl = rng.normal(size=m.nu) * 2.0  # beyond the ranges too: the clamping is tested
     return qpos, qvel, ctrl
 
 
 def _mujoco_forward(m, qpos, qvel, ctrl):
-    judge = mujoco.MjModel.from_xml_string(HAND_XML) if False else m
+    judge = m
     saved = judge.opt.disableflags
     judge.opt.disableflags = saved | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
     d = mujoco.MjData(judge)
@@ -211,26 +210,31 @@ def test_analytical_derivatives(hand, programs, zero_angular_velocity):
 
 
 def test_quaternion_tangent_is_the_body_frame_rotation(hand):
-    """The jvp along dq = q ⊗ (0, δ/2) equals the derivative along q ⊗ exp(t δ)."""
+    """The jvp along the ball's dq = q ⊗ (0, δ/2) equals the derivative along q ⊗ exp(t δ).
+
+    (The free body's own rotation barely matters here: a free-floating subtree in uniform
+    gravity is nearly invariant to its orientation; `test_tangent_space_derivatives` covers it.)
+    """
     m, backend = hand
     params = backend.default_params()
     qpos, qvel, ctrl = _hand_state(m, True)
-    qpos[3:7] /= np.linalg.norm(qpos[3:7])
+    a = 7  # the ball's quaternion
+    qpos[a : a + 4] /= np.linalg.norm(qpos[a : a + 4])
     delta = np.array([0.3, -0.5, 0.7])
-    quat = qpos[3:7]
+    w, v = qpos[a], qpos[a + 1 : a + 4]
     dq = np.zeros(m.nq)
-    w, v = quat[0], quat[1:]
-    dq[3:7] = 0.5 * np.concatenate([[-v @ delta], w * delta + np.cross(v, delta)])
+    dq[a : a + 4] = 0.5 * np.concatenate([[-v @ delta], w * delta + np.cross(v, delta)])
     _, jvp = jax.jvp(lambda q: backend.qacc(params, q, qvel, ctrl), (jnp.asarray(qpos),), (jnp.asarray(dq),))
 
     def rotated(t):
         x = qpos.copy()
         angle = np.linalg.norm(delta) * t
         e = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * delta / np.linalg.norm(delta)])
-        x[3:7] = np.concatenate([[w * e[0] - v @ e[1:]], w * e[1:] + e[0] * v + np.cross(v, e[1:])])
+        x[a : a + 4] = np.concatenate([[w * e[0] - v @ e[1:]], w * e[1:] + e[0] * v + np.cross(v, e[1:])])
         return np.asarray(backend.qacc(params, x, qvel, ctrl))
 
-    fd = (rotated(1e-6) - rotated(-1e-6)) / 2e-6
+    fd = (rotated(1e-5) - rotated(-1e-5)) / 2e-5
+    assert np.abs(fd).max() > 0.1
     np.testing.assert_allclose(jvp, fd, rtol=0, atol=1e-7 * np.abs(fd).max())
 
 
@@ -378,8 +382,13 @@ def test_refuses_what_it_does_not_model(case):
     assert element in str(info.value)
 
 
-def test_the_refusal_base_accepts_the_plain_model():
-    RigidBackend.from_mjmodel(mujoco.MjModel.from_xml_string(_refusal_xml("", "")))
+def test_the_refusal_base_is_accepted_and_right_without_actuators():
+    m = mujoco.MjModel.from_xml_string(_refusal_xml("", ""))
+    backend = RigidBackend.from_mjmodel(m)
+    qpos, qvel, ctrl = _random_state(m, np.random.default_rng(5))
+    assert ctrl.shape == (0,)
+    d, _ = _mujoco_forward(m, qpos, qvel, ctrl)
+    np.testing.assert_allclose(backend.qacc(backend.default_params(), qpos, qvel, ctrl), d.qacc, rtol=1e-12, atol=1e-10)
 
 
 def test_float32_runs_and_is_close_to_float64(hand, programs):

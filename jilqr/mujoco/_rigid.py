@@ -694,7 +694,8 @@ class RigidBackend:
             frc = frc - params.dof_damping.astype(dtype) * qvel
         if len(self.spring_dof):
             x = qpos[self.spring_qadr] - jnp.asarray(self.spring_ref, dtype)
-            frc = frc.at[self.spring_dof].add(-jnp.asarray(self.spring_k, dtype) * x)
+            # a static matrix product, not a scatter (scatters are slow on XLA:CPU)
+            frc = frc + jnp.asarray(self._spring_matrix(), dtype) @ (-jnp.asarray(self.spring_k, dtype) * x)
         return frc
 
     def _actuator(self, qpos, qvel, ctrl):
@@ -709,7 +710,7 @@ class RigidBackend:
         bias = c(self.act_bias)
         force = c(self.act_gain) * u + bias[:, 0] + bias[:, 1] * length + bias[:, 2] * velocity
         force = jnp.clip(force, c(self.act_force_lo), c(self.act_force_hi)) * c(self.act_enabled)
-        frc = jnp.zeros(self.nv, dtype).at[self.act_dof].add(gear * force)
+        frc = jnp.asarray(self._moment_matrix(), dtype) @ force
         return jnp.clip(frc, c(self.dof_frc_lo), c(self.dof_frc_hi))
 
     def _check(self, name, x, n):
@@ -793,14 +794,13 @@ class RigidBackend:
         nv = self.nv
         moves = jnp.asarray(self.moves, dtype)
         anc = jnp.asarray(self.anc_dof, dtype)
-        rows, cols = self._coordinate_rows()
 
         def column(delta, dqvel):
             shift = frames.cdof * delta[:, None]
             dcdof = _cross_motion(moves @ shift, frames.cdof)
             drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, anc @ shift, None, dqvel)
             # passive and actuator forces depend on hinge and slide coordinates only
-            dqpos = jnp.zeros(self.nq, dtype).at[rows].set(delta[cols], unique_indices=True)
+            dqpos = jnp.asarray(self._coordinate_matrix(), dtype) @ delta
             _, dforce = jax.jvp(
                 lambda q, v: self._passive(params, q, v) + self._actuator(q, v, ctrl), (qpos, qvel), (dqpos, dqvel)
             )
@@ -813,6 +813,26 @@ class RigidBackend:
         rhs = jnp.concatenate([-residual.T, dforce_du], axis=1)
         solved = cho_solve((factor, True), rhs)
         return qacc, solved[:, :nv], solved[:, nv : 2 * nv], solved[:, 2 * nv :]
+
+    def _spring_matrix(self):
+        """(nv, nspring) 0/1: which dof each joint spring acts on."""
+        out = np.zeros((self.nv, len(self.spring_dof)))
+        out[self.spring_dof, np.arange(len(self.spring_dof))] = 1.0
+        return out
+
+    def _moment_matrix(self):
+        """(nv, nu) the actuators' moment arms (the gears on their joints' dofs)."""
+        out = np.zeros((self.nv, self.nu))
+        out[self.act_dof, np.arange(self.nu)] = self.act_gear
+        return out
+
+    def _coordinate_matrix(self):
+        """(nq, nv) 0/1: the coordinates that map one to one to dofs (hinge, slide, free
+        translation); quaternion rows are zero."""
+        rows, cols = self._coordinate_rows()
+        out = np.zeros((self.nq, self.nv))
+        out[rows, cols] = 1.0
+        return out
 
     def _coordinate_rows(self):
         """Static (qpos rows, dof columns) of the coordinates that map one to one to dofs."""
