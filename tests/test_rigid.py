@@ -150,6 +150,23 @@ def test_dynamics_and_kinematics_equal_mujoco(name):
         np.testing.assert_allclose(qacc(params, qpos, qvel, ctrl), d.qacc, rtol=1e-12, atol=1e-10)
 
 
+@pytest.mark.parametrize(
+    "flags",
+    ["mjDSBL_GRAVITY", "mjDSBL_ACTUATION", "mjDSBL_CLAMPCTRL", "mjDSBL_DAMPER", "mjDSBL_SPRING", "actuator group"],
+)
+def test_disable_flags_equal_mujoco(flags):
+    m = _load("hand")
+    if flags == "actuator group":
+        m.actuator_group[1] = 3
+        m.opt.disableactuator = 1 << 3
+    else:
+        m.opt.disableflags |= int(getattr(mujoco.mjtDisableBit, flags))
+    backend = RigidBackend.from_mjmodel(m)
+    qpos, qvel, ctrl = _random_state(m, np.random.default_rng(6))
+    d, _ = _mujoco_forward(m, qpos, qvel, ctrl)
+    np.testing.assert_allclose(backend.qacc(backend.default_params(), qpos, qvel, ctrl), d.qacc, rtol=1e-12, atol=1e-10)
+
+
 def test_implicit_damping_diag_equals_mujoco_euler_step(hand):
     m, backend = hand
     judge = _load("hand")

@@ -30,26 +30,42 @@ Conventions (MuJoCo's, `mj_kinematics`, `mj_comPos`, `mj_comVel`, `mj_rne`, `mj_
   body, plus the free joint's translation for its rotational dofs (MuJoCo's `mj_comVel`).
 
 The algorithms are dense O(n²) sweeps over static ancestor masks (n = nbody or nv, a few tens):
-forward kinematics is a Python loop over the bodies unrolled at trace time (a few quaternion
-products per body); velocities, accelerations, the body forces of Newton-Euler (RNEA) and the
-composite inertias of the mass matrix (CRBA) are each one small matrix product with a mask
-instead of a loop, and the accelerations come from a dense Cholesky factorization of M.
+forward kinematics is a Python loop over the bodies unrolled at trace time (3×3 rotation
+matrices, a handful of small products per joint; MuJoCo composes quaternions, which gives the
+same poses to rounding); velocities, accelerations, the body forces of Newton-Euler (RNEA)
+and the composite inertias of the mass matrix (CRBA) are each one small matrix product with a
+mask instead of a recursion, and the accelerations come from a dense Cholesky factorization
+of M. No scatters (slow on XLA:CPU): springs, actuator moments and coordinate maps are static
+matrix products.
 
 Derivatives: `qacc` carries a `jax.custom_jvp` that differentiates the residual of
 ``M(q) qacc = qfrc_smooth`` at the solved qacc (Carpentier & Mansard, RSS 2018):
-``d qacc = M⁻¹ (d qfrc_smooth - dRNEA(q, v, qacc))``, with the RNEA partials along each dof
-from the motion axes (``∂cdof_j/∂q_k = cdof_k × cdof_j`` for the dofs k that move dof j) and
-forward-mode autodiff of the O(n) sweeps for the rest; M⁻¹ reuses the primal's factor.
-A quaternion's coordinate tangent dq enters as the body-frame tangent
+``d qacc = M⁻¹ (d qfrc_smooth - dRNEA(q, v, qacc))``. The RNEA tangent is written out
+(`RigidBackend._rnea_tangent`): the motion axes move as ``∂cdof_j/∂δ_k = cdof_k ×m cdof_j`` for
+the dofs k that move dof j, a body's spatial inertia as ``dI = s ×f I - I s ×m`` with s the
+body's displacement, so the kinematics are never differentiated; only the inertial
+parameters' part goes through `jax.jvp` of the inertia assembly. M⁻¹ reuses the primal's
+Cholesky factor. A quaternion's coordinate tangent dq enters as the body-frame tangent
 ``2 vec(conj(q̂) ⊗ dq) / |q|`` (the radial part drops out, because the dynamics normalize q).
+`RigidBackend.qacc_derivatives` returns the same Jacobians explicitly in the tangent space
+(nv position columns: body-frame rotation vectors for quaternions, `mj_integratePos`'s
+convention), from 2 nv residual columns and one solve. `qacc_autodiff` is the same function
+without the rule (JAX differentiates the kinematics, the factorization and the solve), the
+tests' reference.
 
 Not modelled (refused by `from_mjmodel`, with `UnsupportedModel` pointing to the MJX backend):
-tendons, equality constraints, flexes, plugins, joint friction loss, actuators other than
-fixed-gain affine-bias ones on hinge or slide joints, actuator dynamics, delays, actuator
-damping or armature, gravity compensation, wind, fluid density and viscosity, springs on ball
-and free joints, polynomial springs and dampers, plasticity, sleeping. Contacts and joint-limit
-forces are not checked here and not modelled: inside the joint ranges and without active
-contacts, `qacc` equals MuJoCo's.
+tendons, equality constraints and joint friction loss (unless the constraint, equality or
+frictionloss disable flag makes them inert), flexes, plugins, actuators other than fixed-gain
+none-or-affine-bias ones on a hinge or slide joint transmission (joint or jointinparent),
+actuator activations and dynamics, delays, actuator-side damping, armature and polynomial
+damping, several controls per actuator, gravity compensation, wind, fluid density and
+viscosity, springs and actuator force ranges on ball and free joints, polynomial springs and
+dampers, plasticity (spring yield), the sleep flag, a free joint outside a child of the world,
+a ball joint followed by other joints in its body. Contacts and joint-limit forces are not
+checked here and not modelled: inside the joint ranges and without active contacts, `qacc`
+equals MuJoCo's. Mocap bodies sit at their model pose (`body_pos`/`body_quat`), not at a
+changed `data.mocap_pos`. Modelled flags: gravity, actuation, clampctrl, damper and spring
+disabled, `opt.disableactuator` groups, joint-level `actuatorfrcrange` on hinges and slides.
 """
 
 from __future__ import annotations
@@ -216,9 +232,11 @@ def _name(m, objtype, i):
 def _check_supported(m):
     """Raise `UnsupportedModel` naming the first element that the backend does not model."""
     obj = mujoco.mjtObj
+    bit = mujoco.mjtDisableBit
+    constraints_off = bool(m.opt.disableflags & int(bit.mjDSBL_CONSTRAINT))
     if m.ntendon > 0:
         _refuse(f"tendon {_name(m, obj.mjOBJ_TENDON, 0)}", f"ntendon = {m.ntendon}")
-    if m.neq > 0:
+    if m.neq > 0 and not (constraints_off or m.opt.disableflags & int(bit.mjDSBL_EQUALITY)):
         _refuse(f"equality constraint {_name(m, obj.mjOBJ_EQUALITY, 0)}", f"neq = {m.neq}")
     if m.nflex > 0:
         _refuse(f"flex {_name(m, obj.mjOBJ_FLEX, 0)}", f"nflex = {m.nflex}")
@@ -229,7 +247,8 @@ def _check_supported(m):
         kind = _JOINT_NAMES[jtype]
         dofs = range(m.jnt_dofadr[j], m.jnt_dofadr[j] + (6 if jtype == _FREE else 3 if jtype == _BALL else 1))
         jname = f"{kind} joint {_name(m, obj.mjOBJ_JOINT, j)}"
-        if any(m.dof_frictionloss[d] > 0 for d in dofs):
+        friction_off = constraints_off or m.opt.disableflags & int(bit.mjDSBL_FRICTIONLOSS)
+        if not friction_off and any(m.dof_frictionloss[d] > 0 for d in dofs):
             _refuse(f"the frictionloss of {jname}", "dry friction is a constraint")
         if any(np.any(m.dof_dampingpoly[d] != 0) for d in dofs):
             _refuse(f"the polynomial damping (dampingpoly) of {jname}", "nonlinear damper")
