@@ -20,7 +20,7 @@ mujoco = pytest.importorskip("mujoco")
 import jilqr  # noqa: E402
 import jilqr.mujoco as jm  # noqa: E402
 
-BACKENDS = ["mjx"]
+BACKENDS = ["rigid", "mjx"]
 
 # a free body (no contacts: contype 0) with a hinged arm, sites, and sensors
 FREE_BODY = """

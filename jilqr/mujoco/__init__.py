@@ -24,12 +24,15 @@ from __future__ import annotations
 import copy
 from typing import Any, Mapping, Sequence
 
-from ._mjx import Kinematics as Kinematics
 from ._mjx import MJXBackend
 from ._mjx import MJXParams as MJXParams
 from ._model import Model as Model
 from ._plant import MuJoCoC as MuJoCoC
 from ._plant import MuJoCoPlant as MuJoCoPlant
+from ._rigid import Kinematics as Kinematics
+from ._rigid import RigidBackend as RigidBackend
+from ._rigid import RigidParams as RigidParams
+from ._rigid import UnsupportedModel as UnsupportedModel
 from ._source import ModelError as ModelError
 from ._source import compile_source
 from ._source import contact_pairs as contact_pairs
@@ -116,7 +119,7 @@ def load(source, *, backend: str = "auto", substeps: int = 1, meshes: bool = Tru
                          "(it includes the Coriolis derivatives): use implicitfast, Euler or RK4")
     pairs = contact_pairs(m)
     be = _backend(m, c.name, backend, pairs, notes)
-    if pairs and be.name == "mjx":
+    if pairs and isinstance(be, MJXBackend):
         shown = ", ".join(f"{a}-{b}" for a, b in pairs[:3]) + (" ..." if len(pairs) > 3 else "")
         notes.append(f"{len(pairs)} geom pairs can touch ({shown}): MJX's contact model is differentiated, and "
                      "its gradients are stiff at contact changes; disable contacts where the task allows")
@@ -124,6 +127,19 @@ def load(source, *, backend: str = "auto", substeps: int = 1, meshes: bool = Tru
 
 
 def _backend(m, name: str, backend: str, pairs, notes: list[str]):
+    if backend == "mjx":
+        return MJXBackend.from_mjmodel(m, name)
+    reasons = []
+    if pairs:
+        shown = ", ".join(f"{a}-{b}" for a, b in pairs[:3]) + (" ..." if len(pairs) > 3 else "")
+        reasons.append(f"{len(pairs)} geom pairs can touch ({shown})")
+    else:
+        try:
+            return RigidBackend.from_mjmodel(m)
+        except UnsupportedModel as e:
+            reasons.append(str(e))
     if backend == "rigid":
-        raise ModelError("jilqr.mujoco.load: the rigid backend is not part of this version: use backend='mjx'")
+        raise ModelError(f"jilqr.mujoco.load: the rigid backend cannot model {name}: {'; '.join(reasons)}. Use "
+                         "backend='mjx', or remove what it names")
+    notes.append(f"backend 'mjx': the rigid backend cannot model it ({'; '.join(reasons)})")
     return MJXBackend.from_mjmodel(m, name)

@@ -9,7 +9,9 @@ import warnings
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
+from ._rigid import Kinematics, clip_closed
 from ._source import ModelError
 
 try:
@@ -32,24 +34,14 @@ class MJXParams(NamedTuple):
     dof_damping: Any
 
 
-class Kinematics(NamedTuple):
-    """World poses of the bodies and sites (MuJoCo's ``xpos``, ``xmat``, ``site_xpos``,
-    ``site_xmat``): (nbody, 3), (nbody, 3, 3), (nsite, 3), (nsite, 3, 3)."""
-
-    xpos: Any
-    xmat: Any
-    site_xpos: Any
-    site_xmat: Any
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class MJXBackend:
     """MJX's ``forward`` and ``kinematics`` on a compiled model. Hashed by identity."""
 
     mj_model: Any
     mjx_model: Any
-
-    name = "mjx"
+    ctrl_lo: Any  # (nu,) numpy, -inf where MuJoCo does not clamp
+    ctrl_hi: Any
 
     @classmethod
     def from_mjmodel(cls, m, name: str) -> "MJXBackend":
@@ -57,13 +49,20 @@ class MJXBackend:
         # does not matter: put_model refuses some that jilqr follows
         m2 = copy.copy(m)
         m2.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+        # jilqr clamps ctrl itself (`clip_closed`: MJX's jnp.clip halves the derivative of
+        # a control exactly on its bound, where the box QP puts it)
+        m2.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL)
         try:
             with warnings.catch_warnings():  # MJX's advice on meshes for its collision detection
                 warnings.filterwarnings("ignore", message="Mesh .* has a coplanar face", category=UserWarning)
-                return cls(m, mjx.put_model(m2))
+                mjx_model = mjx.put_model(m2)
         except NotImplementedError as e:
             raise ModelError(f"jilqr.mujoco.load: MJX does not support {e} in {name}; remove it from the model, "
                              "or use backend='rigid' where the model allows") from e
+        clamp = (np.asarray(m.actuator_ctrllimited, bool)
+                 & (not m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL)))
+        rng = np.asarray(m.actuator_ctrlrange, float).reshape(m.nu, 2)
+        return cls(m, mjx_model, np.where(clamp, rng[:, 0], -np.inf), np.where(clamp, rng[:, 1], np.inf))
 
     def default_params(self, dtype=None) -> MJXParams:
         dtype = dtype or jnp.asarray(0.0).dtype
@@ -80,6 +79,7 @@ class MJXBackend:
         """(nv,) accelerations of ``mjx.forward``; with `diag` (nv,), those of
         ``(M + diag(diag)) qacc = M qacc_forward`` (the implicit integrators' velocity step)."""
         m = self._model(params)
+        ctrl = clip_closed(ctrl, jnp.asarray(self.ctrl_lo, ctrl.dtype), jnp.asarray(self.ctrl_hi, ctrl.dtype))
         d = mjx.forward(m, mjx.make_data(m).replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
         qacc = d.qacc.astype(qvel.dtype)
         if diag is None:

@@ -12,6 +12,7 @@ import numpy as np
 
 from .._problem import Problem
 from ..manifolds import AbstractManifold, mujoco_state
+from ._mjx import MJXBackend
 from ._plant import MuJoCoPlant
 
 try:
@@ -63,7 +64,7 @@ class Model:
     Attributes:
         name: The model's name (its file name, or ``"<xml>"``).
         mj_model: The compiled `mujoco.MjModel` (what `jilqr.mujoco.load` made of the source).
-        backend: The dynamics backend (``backend.name`` is ``"rigid"`` or ``"mjx"``).
+        backend: The dynamics backend (`backend_name` says which).
         substeps: MuJoCo steps per jilqr stage.
         notes: What the loader set aside, added or changed, one sentence each.
         mimic: The URDF's ``(joint, mimicked joint)`` pairs left independent.
@@ -79,12 +80,17 @@ class Model:
     def __repr__(self) -> str:
         m = self.mj_model
         lim = int(np.sum(np.asarray(m.jnt_limited, bool)))
-        text = (f"jilqr.mujoco.Model({self.name!r}, backend={self.backend.name!r}, nq={self.nq}, nv={self.nv}, "
+        text = (f"jilqr.mujoco.Model({self.name!r}, backend={self.backend_name!r}, nq={self.nq}, nv={self.nv}, "
                 f"nu={self.nu}, dt={self.dt:g}, integrator={self.integrator!r}, substeps={self.substeps})")
-        if lim and self.backend.name == "rigid":
+        if lim and self.backend_name == "rigid":
             text += (f"\n  {lim} joint ranges are not modelled as forces (the rigid backend): use "
                      "model.joint_limits() as inequality constraints")
         return text + "".join(f"\n  note: {n}" for n in self.notes)
+
+    @property
+    def backend_name(self) -> str:
+        """``"mjx"`` or ``"rigid"``."""
+        return "mjx" if isinstance(self.backend, MJXBackend) else "rigid"
 
     # ----- layout ---------------------------------------------------------------------------
     @property
@@ -151,6 +157,10 @@ class Model:
         `jilqr.mujoco.RigidParams` or `jilqr.mujoco.MJXParams`)."""
         return self.backend.default_params(dtype)
 
+    def _params(self, params, dtype):
+        """`params`, or the model's own values in `dtype` for ``None``."""
+        return self.backend.default_params(dtype) if params is None else params
+
     # ----- dynamics -------------------------------------------------------------------------
     def _implicit_diag(self, dtype, params):
         """The term on M's diagonal that the model's implicit velocity step adds (None for
@@ -158,7 +168,7 @@ class Model:
         for implicitfast."""
         m = self.mj_model
         h = float(m.opt.timestep)
-        damping = jnp.asarray(m.dof_damping, dtype) if params is None else jnp.asarray(params.dof_damping, dtype)
+        damping = jnp.asarray(params.dof_damping, dtype)
         dis = int(m.opt.disableflags)
         if dis & int(mujoco.mjtDisableBit.mjDSBL_DAMPER):
             damping = jnp.zeros_like(damping)
@@ -197,6 +207,7 @@ class Model:
         qm = self.qpos_manifold
         qpos, qvel = self.split(x)
         u = jnp.asarray(u, qvel.dtype)
+        params = self._params(params, qvel.dtype)
         qacc = self.backend.qacc
         kind = self.integrator
         if kind == "RK4":
@@ -275,7 +286,7 @@ class Model:
 
     def _pose(self, x, kind: str, i: int, params):
         qpos = x[: self.nq] if x.shape[-1] == self.nq + self.nv else x
-        k = self.backend.kinematics(params, qpos)
+        k = self.backend.kinematics(self._params(params, qpos.dtype), qpos)
         if kind == "body":
             return k.xpos[i], k.xmat[i]
         return k.site_xpos[i], k.site_xmat[i]
@@ -436,6 +447,7 @@ class Model:
         actuators can, by least squares on the actuators' moments: the gravity-compensating
         initial torques for a robot arm (issue a warm start of ``tile(u, (N, 1))``)."""
         qpos, qvel = self.split(jnp.asarray(x))
+        params = self._params(params, qvel.dtype)
         zero = jnp.zeros(self.nu, qvel.dtype)
         a0 = self.backend.qacc(params, qpos, qvel, zero)
         B = jax.jacfwd(lambda u: self.backend.qacc(params, qpos, qvel, u))(zero)
