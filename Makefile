@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DOCS_STAMP := $(VENV)/.installed-docs
 
-.PHONY: venv demo test test-all lint bench docs docs-serve clean
+.PHONY: venv demo test test-all lint bench bench-quick docs docs-serve clean
 
 # The venv is filled by uv (installed first, with the interpreter's own pip), pip included for
 # the venv's users: `make venv` 5.3 s against pip's 36.1 s, the same versions. If that path
@@ -59,9 +59,18 @@ lint: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q
 
+# The benchmark report, benchmarks/RESULTS.md, is written from the JSONs in benchmarks/results/
+# (benchmarks/report.py); each table names the commit, date, machine, versions and load of its
+# measurement. `make bench` measures every section again (hours on 2 cores; the `bench` extra
+# adds Crocoddyl for its comparisons), `make bench-quick` the headline only (about a minute),
+# and both rewrite the report.
 bench: $(STAMP)
 	$(INSTALL) -e '.[dev,bench]'
 	$(PY) benchmarks/run_all.py
+
+bench-quick: $(STAMP)
+	$(PY) benchmarks/headline.py
+	$(PY) benchmarks/report.py
 
 # The documentation site (mkdocs.yml): `make docs` builds site/ with --strict (a warning, a
 # broken link or anchor, fails it); `make docs-serve` serves it on http://127.0.0.1:8000.

@@ -10,7 +10,7 @@ use_directory_urls: false
 exclude_docs: |
   /_hooks/
 
-# Files outside docs/ that the site serves under their repository paths (results/,
+# Files outside docs/ that the site serves under their repository paths (benchmarks/studies/,
 # notebooks/, benchmarks/RESULTS.md, benchmarks/results/, CHANGELOG.md); links written
 # relative to the page's file in the repository are mapped onto them.
 hooks:
@@ -28,7 +28,7 @@ validation:
 
 watch:
   - jilqr
-  - results
+  - benchmarks/studies
   - notebooks
   - benchmarks/RESULTS.md
   - README.md
@@ -176,4 +176,4 @@ nav:
 
 # Result pages of the studies (summary.md, report.md) are linked from the study pages.
 not_in_nav: |
-  /results/**
+  /benchmarks/studies/**

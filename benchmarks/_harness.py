@@ -12,7 +12,9 @@ install -e .``), imported by its public API only.
   ratios to the first candidate.
 - `compile_time`, `compile_mpc_run`: compile-and-time.
 - `write_result`, `RESULTS_DIR`: every script's JSON goes to ``benchmarks/results/``, with
-  `machine_info` included. `benchmarks/RESULTS.md`, the human summary, stays in benchmarks/.
+  `machine_info` and `stamp` included (the commit, the date, the command and the load of
+  the measurement), which `benchmarks/report.py` prints above each table of
+  `benchmarks/RESULTS.md`.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -30,6 +34,9 @@ import jax
 
 HERE = Path(__file__).resolve().parent
 RESULTS_DIR = HERE / "results"
+ROOT = HERE.parent
+# The 1-minute load average when the script began: every script imports this module first.
+_LOAD_AT_START = os.getloadavg()[0]
 
 
 # ----------------------------------------------------------------------------- timing
@@ -182,6 +189,38 @@ def machine_info():
     }
 
 
+def git(*args: str) -> str | None:
+    """``git args`` in the repository, its stripped output; None where git does not answer."""
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return out.stdout.strip()
+
+
+# What a measurement depends on: the library and the benchmark scripts.
+CODE_PATHS = ("jilqr", "benchmarks")
+
+
+def stamp(command: str | None = None) -> dict:
+    """Where a measurement comes from, for `write_result` and the report: the commit (and
+    whether the library or the benchmark scripts had uncommitted changes), the UTC date, the
+    command (``python benchmarks/x.py ...`` from ``sys.argv`` unless given) and the 1-minute
+    load average at the script's start and now. The machine and versions are `machine_info`."""
+    dirty = git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS)
+    if command is None:
+        script = Path(sys.argv[0]).resolve()
+        shown = script.relative_to(ROOT) if script.is_relative_to(ROOT) else script
+        command = " ".join(["python", str(shown), *sys.argv[1:]])
+    return {
+        "commit": git("rev-parse", "--short=12", "HEAD"),
+        "dirty": bool(dirty),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "command": command,
+        "load": {"start": _LOAD_AT_START, "end": os.getloadavg()[0]},
+    }
+
+
 def result_path(name: str | os.PathLike) -> Path:
     """Where `write_result` writes ``name``: a bare file name (``"bench_x"`` or
     ``"bench_x.json"``) goes into `RESULTS_DIR`, ``.json`` added when it has no suffix; a
@@ -206,15 +245,14 @@ def write_result(name: str | os.PathLike, obj, *, machine: bool = True) -> Path:
     """Write ``obj`` as JSON (indent 1, a final newline) to ``result_path(name)``, creating
     its folder; returns the path.
 
-    With ``machine`` (the default), ``machine_info()`` is included: as the key
-    ``"machine"`` of a dict that has none, or, for any other value, as
-    ``{"machine": ..., "rows": obj}``. ``obj`` itself is not modified."""
+    With ``machine`` (the default), ``machine_info()`` and ``stamp()`` are included: as the
+    keys ``"machine"`` and ``"stamp"`` of a dict that has none, or, for any other value, as
+    ``{"machine": ..., "stamp": ..., "rows": obj}``. ``obj`` itself is not modified."""
     path = result_path(name)
     if machine:
-        if isinstance(obj, dict):
-            obj = obj if "machine" in obj else {**obj, "machine": machine_info()}
-        else:
-            obj = {"machine": machine_info(), "rows": obj}
+        if not isinstance(obj, dict):
+            obj = {"rows": obj}
+        obj = {**obj, "machine": obj.get("machine") or machine_info(), "stamp": obj.get("stamp") or stamp()}
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w") as f:
         json.dump(obj, f, indent=1, default=_plain)

@@ -279,7 +279,8 @@ def main(argv=None):
         else:
             raise SystemExit(f"unknown system {name!r}: cartpole, acrobot, quadrotor, step_floor or solver_floor")
         load[name] = [float(v) for v in pathlib.Path("/proc/loadavg").read_text().split()[:3]]
-    out.update({"machine": _harness.machine_info(), "command": "python benchmarks/bench_mjx.py"})
+    out.update({"machine": _harness.machine_info(), "stamp": _harness.stamp(),
+                "command": "python benchmarks/bench_mjx.py"})
     out.setdefault("load_average_by_system", {}).update(load)
     if "load_average" not in out:
         out["load_average"] = load[systems[-1]]

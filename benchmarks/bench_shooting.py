@@ -179,7 +179,8 @@ def main(argv=None):
         qp = quadrotor.default_params(jnp.float64)
         rows += compare("quadrotor", quadrotor.PROBLEM, qp, *quadrotor_line(quadrotor.HORIZON, qp), rounds)
     rows += crocoddyl_rows(1000, rounds)
-    out = {"machine": _harness.machine_info(), "command": "python benchmarks/bench_shooting.py"
+    out = {"machine": _harness.machine_info(), "stamp": _harness.stamp(),
+           "command": "python benchmarks/bench_shooting.py"
            + (" --quick" if a.quick else ""), "load_average": list(_load()), "rows": rows}
     if a.out:
         pathlib.Path(a.out).write_text(json.dumps(out, indent=1))

@@ -40,8 +40,7 @@ def _api(jl):
 
 def obstacle_unicycle(jl):
     """(problem, x0, params): the unicycle of package `jl` around a round obstacle, with its
-    final position held at the origin (an inequality and a final equality), from (-2, -1, 0.3).
-    Also benchmarks/bench_eager_derivatives.py's constrained case."""
+    final position held at the origin (an inequality and a final equality), from (-2, -1, 0.3)."""
     import jax.numpy as jnp
 
     unicycle = importlib.import_module(jl.__name__ + ".systems.unicycle")

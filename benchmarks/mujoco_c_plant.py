@@ -94,7 +94,7 @@ def main(argv=None):
     walls = np.asarray(walls[1:] if len(walls) > 1 else walls)  # the first call carries dispatch set-up
     dt = s.dt
     out = {
-        "machine": _harness.machine_info(), "command": "python benchmarks/mujoco_c_plant.py"
+        "machine": _harness.machine_info(), "stamp": _harness.stamp(), "command": "python benchmarks/mujoco_c_plant.py"
         + f" --mass-scale {a.mass_scale:g}", "mass_scale": a.mass_scale, "reached": reached, "steps": steps,
         "compile_s": compile_s, "median_step_ms": 1e3 * float(np.median(walls)),
         "p95_step_ms": 1e3 * float(np.percentile(walls, 95)), "stage_dt_s": dt,

@@ -1,6 +1,16 @@
-"""The benchmark suite (`make bench`): writes benchmarks/RESULTS.md and benchmarks/results/results.json.
+"""The benchmark suite (`make bench`): measures every section of benchmarks/RESULTS.md, then
+writes the report (`benchmarks/report.py`) from the JSONs in benchmarks/results/.
 
-Sections:
+    python benchmarks/run_all.py                          # everything (hours on 2 cores)
+    python benchmarks/run_all.py --only results.json      # this script's own sections
+    python benchmarks/run_all.py --only headline.json,shooting.json
+    python benchmarks/run_all.py --report-only            # the report from the JSONs there are
+
+Each other section is its own script (`report.SECTIONS`), run here in a subprocess with the
+arguments the report names; a script whose optional package (crocoddyl, mujoco) is not
+installed is left out, and its table keeps its older JSON, marked as such.
+
+This script's own sections (``results.json``):
 1. cold vs warm start: init (zero, sine, square) x cost (smooth-abs, quadratic) x noise (0, 0.2);
 2. speed: ms per iLQR iteration split into derivatives / backward pass / line search, at
    N = 250 ... 4000, float64 and float32; parallel vs staged line search;
@@ -9,14 +19,18 @@ Sections:
 5. Crocoddyl on the same acrobot, in the same run (benchmarks/bench_crocoddyl.py).
 
 Timings: a warm-up call, then the median of repeated calls with `block_until_ready`.
-Ratios are measured side by side in this one run. `--quick` shrinks everything (smoke test).
+Ratios are measured side by side in this one run. `--quick` shrinks them (a smoke test; it
+writes ``results_quick.json``, which the report does not read).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
+import subprocess
+import sys
 import time
 
 import jax
@@ -25,7 +39,8 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _harness import HERE, RESULTS_DIR, compile_mpc_run, machine_info, result_path, timeit, write_result  # noqa: E402
+import report  # noqa: E402
+from _harness import HERE, ROOT, compile_mpc_run, machine_info, timeit, write_result  # noqa: E402
 from profile_components import profile  # noqa: E402
 
 import jilqr  # noqa: E402
@@ -200,218 +215,64 @@ def crocoddyl_section(N):
         return {"available": False, "reason": f"{type(e).__name__}: {e}"}
 
 
-def _table(rows, cols, fmt=None):
-    fmt = fmt or {}
-    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for r in rows:
-        cells = []
-        for c in cols:
-            v = r.get(c, "")
-            f = fmt.get(c)
-            if f and isinstance(v, (int, float)) and v is not None:
-                v = f.format(v)
-            cells.append(str(v))
-        out.append("| " + " | ".join(cells) + " |")
-    return "\n".join(out)
+
+def measure(quick: bool, skip: set[str], json_name: str) -> None:
+    """This script's own sections, into ``benchmarks/results/<json_name>``."""
+    t0 = time.perf_counter()
+    N = 200 if quick else 1000
+    R = {"machine": machine_info(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "quick": quick}
+    R["crocoddyl"] = {"skipped": True} if "crocoddyl" in skip else crocoddyl_section(N)
+    _log(f"crocoddyl: {json.dumps(R['crocoddyl'])[:400]}")
+    R["speed"] = [] if "speed" in skip else speed(
+        [250, 500] if quick else [250, 500, 1000, 2000, 4000], [jnp.float64, jnp.float32])
+    R["warm_step"] = {} if "warm" in skip else warm_step(N)
+    R["cold_vs_warm"] = [] if "coldwarm" in skip else cold_vs_warm(N, quick)
+    R["batched"] = {"solves": [], "closed_loops": [{"steps_per_run": 0}]} if "batched" in skip else batched(
+        N, [1, 8] if quick else [1, 8, 64, 256], 20 if quick else 100)
+    speed_N = next((r for r in R["speed"] if r["N"] == N and r["dtype"] == "float64"), {})
+    croc = R["crocoddyl"].get("crocoddyl_ms_per_iteration")
+    if croc and speed_N:
+        R["crocoddyl"]["crocoddyl_over_jilqr"] = croc / speed_N["ms_per_iteration_parallel"]
+    R["total_s"] = time.perf_counter() - t0
+    _log(f"wrote {write_result(json_name, R)} ({R['total_s']:.0f} s)")
 
 
-def write_report(R, path):
-    L = []
-    w = L.append
-    m = R["machine"]
-    w("# Benchmark results")
-    w("")
-    w(f"Produced by `make bench` (`benchmarks/run_all.py{' --quick' if R['quick'] else ''}`) on {R['date']}.")
-    w("")
-    w(f"- machine: {m['cpu']}, {m['cores']} cores, devices {m['devices']}")
-    w(f"- python {m['python']}, jax {m['jax']}, numpy {m['numpy']}, jilqr {m['jilqr']}, {m['platform']}")
-    w(f"- suite wall time: {R['total_s']:.0f} s")
-    w("")
-    w("The paper's acrobot, N = 1000, float64, `Options.paper()`, unless a table says otherwise. Times are "
-      "medians after a warm-up call, with `block_until_ready`. The machine is shared: compare ratios within "
-      "this run, not across runs.")
-    w("")
-    h = R["headline"]
-    w("## Headline")
-    w("")
-    w(_table([h], list(h.keys()), {k: "{:.3g}" for k in h}))
-    w("")
-    w("## Targets (2-core CPU, N = 1000, float64)")
-    w("")
-    w("| target | measured | met |")
-    w("|---|---|---|")
-    for name, value, goal, better in (
-        ("ms per cold iLQR iteration, parallel search (<= 2)", h.get("ms_per_iteration_cold"), 2.0, "low"),
-        ("ms per warm MPC step (<= 1.5)", h.get("ms_per_warm_mpc_step"), 1.5, "low"),
-        ("real-time factor (>= 3)", h.get("realtime_factor"), 3.0, "high"),
-    ):
-        met = None if value is None else (value <= goal if better == "low" else value >= goal)
-        shown = "-" if value is None else f"{value:.3g}"
-        w(f"| {name} | {shown} | {'-' if met is None else ('yes' if met else 'no')} |")
-    la = R.get("loadavg")
-    if R.get("loadavg_observed"):
-        w("")
-        w(f"Load during this run: {R['loadavg_observed']}. Absolute times are inflated by the shared CPU; "
-          "`benchmarks/quiet_check.py` repeats the headline numbers in one minute.")
-    if la and "end" in la:
-        w("")
-        w(f"Load average (1 min) at the start and end of the suite: {la['start']:.2f} and {la['end']:.2f} on "
-          f"{m['cores']} cores. A load near or above the core count means another process shared the CPU and "
-          "the absolute times above are inflated; see the closing notes / docs/design.md for quiet-machine numbers.")
-    w("")
-    w("## Cold vs warm start")
-    w("")
-    w(_table(R["cold_vs_warm"], ["cost", "init", "noise", "first_iterations", "warm_mean", "warm_p95", "warm_max",
-                                 "mpc_steps", "reached", "wall_s", "ms_per_step", "max_abs_u"],
-             {"warm_mean": "{:.2f}", "warm_p95": "{:.1f}", "wall_s": "{:.2f}", "ms_per_step": "{:.2f}",
-              "max_abs_u": "{:.2f}"}))
-    w("")
-    w("## Speed per iLQR iteration (cold solve from zero input)")
-    w("")
-    w("Component times are one call each on a fixed trajectory; ms/iteration is the whole cold solve "
-      "divided by its iterations.")
-    w("")
-    w(_table(R["speed"], ["N", "dtype", "derivatives_ms", "backward_ms", "line_search_parallel_ms",
-                          "line_search_staged_ms", "rollout_ms", "iterations_parallel", "ms_per_iteration_parallel",
-                          "ms_per_iteration_staged", "compile_s_parallel"],
-             {k: "{:.3f}" for k in ("derivatives_ms", "backward_ms", "line_search_parallel_ms",
-                                    "line_search_staged_ms", "rollout_ms", "ms_per_iteration_parallel",
-                                    "ms_per_iteration_staged")} | {"compile_s_parallel": "{:.2f}"}))
-    w("")
-    w("## Warm MPC step and real-time factor (noiseless paper scenario)")
-    w("")
-    rows = [{"variant": k, **v} for k, v in R["warm_step"].items()]
-    w(_table(rows, ["variant", "mpc_steps", "first_iterations", "warm_mean", "wall_s", "ms_per_step",
-                    "ms_per_warm_step", "realtime_factor", "compile_s"],
-             {"warm_mean": "{:.2f}", "wall_s": "{:.2f}", "ms_per_step": "{:.2f}", "ms_per_warm_step": "{:.2f}",
-              "realtime_factor": "{:.2f}", "compile_s": "{:.1f}"}))
-    w("")
-    w("`ms_per_warm_step` takes the first (cold) solve out of the loop's wall time. `realtime_factor` is "
-      "simulated time / wall time of the whole loop, compilation excluded.")
-    w("")
-    w("## Batched throughput")
-    w("")
-    w("Solves: `vmap` of the cold solve over perturbed x0. Closed loops: `vmap` over seeds, noise std 0.2, "
-      f"{R['batched']['closed_loops'][0]['steps_per_run']} MPC steps each (the swing phase; full runs at "
-      "large batch do not fit a 2-core machine's time budget).")
-    w("")
-    w(_table(R["batched"]["solves"], ["batch", "s", "solves_per_s", "speedup_vs_batch1", "mean_iterations",
-                                      "max_iterations", "compile_s"],
-             {"s": "{:.3f}", "solves_per_s": "{:.2f}", "speedup_vs_batch1": "{:.2f}", "mean_iterations": "{:.1f}",
-              "compile_s": "{:.1f}"}))
-    w("")
-    w(_table(R["batched"]["closed_loops"], ["batch", "steps_per_run", "s", "mpc_steps_per_s", "speedup_vs_batch1",
-                                            "compile_s"],
-             {"s": "{:.2f}", "mpc_steps_per_s": "{:.1f}", "speedup_vs_batch1": "{:.2f}", "compile_s": "{:.1f}"}))
-    w("")
-    w("On a 2-core CPU the work is compute-bound, so batching buys little: a vmapped batch runs in lockstep "
-      "(each iLQR loop until its slowest member converges, with `lax.cond` turned into `select`, so both "
-      "branches run), and XLA on CPU runs a batch on one core. The large batches belong on a GPU.")
-    w("")
-    w("## Crocoddyl on the same acrobot")
-    w("")
-    c = R["crocoddyl"]
-    w("```json")
-    w(json.dumps(c, indent=1)[:6000])
-    w("```")
-    w("")
-    systems_json = RESULTS_DIR / "bench_systems.json"
-    if systems_json.exists():  # `python benchmarks/bench_systems.py` writes it (a few minutes)
-        import bench_systems
-
-        with open(systems_json) as f:
-            w(bench_systems.report_section(json.load(f)))
-    shooting_json = RESULTS_DIR / "shooting.json"
-    if shooting_json.exists():  # `python benchmarks/bench_shooting.py --out benchmarks/results/shooting.json`
-        import bench_shooting
-
-        with open(shooting_json) as f:
-            w(bench_shooting.report_section(json.load(f)))
-    unroll_json = RESULTS_DIR / "scan_unroll.json"
-    if unroll_json.exists():  # `python benchmarks/bench_scan_unroll.py --out benchmarks/results/scan_unroll.json`
-        import bench_scan_unroll
-
-        with open(unroll_json) as f:
-            w(bench_scan_unroll.report_section(json.load(f)))
-    mjx_json = RESULTS_DIR / "mjx.json"
-    if mjx_json.exists():  # `python benchmarks/bench_mjx.py --out benchmarks/results/mjx.json` (minutes)
-        import bench_mjx
-
-        with open(mjx_json) as f:
-            w(bench_mjx.report_section(json.load(f)))
-        plant_json = RESULTS_DIR / "mujoco_c_plant.json"
-        if plant_json.exists():  # `python benchmarks/mujoco_c_plant.py --out benchmarks/results/mujoco_c_plant.json`
-            with open(plant_json) as f:
-                w(bench_mjx.plant_section(json.load(f)))
-    eager_json = RESULTS_DIR / "bench_eager_derivatives.json"
-    if eager_json.exists():  # `python benchmarks/bench_eager_derivatives.py`
-        import bench_eager_derivatives
-
-        before_json = RESULTS_DIR / bench_eager_derivatives.BEFORE_JSON
-        before = json.loads(before_json.read_text()) if before_json.exists() else None
-        w(bench_eager_derivatives.report_section(json.loads(eager_json.read_text()), before))
-    w("## GPU")
-    w("")
-    gpu = R.get("gpu")
-    if gpu:
-        w("```json")
-        w(json.dumps(gpu, indent=1))
-        w("```")
-    else:
-        w("No GPU was lent to the session that produced this report; the GPU tables are not measured. "
-          "`benchmarks/run_all.py` runs unchanged on a CUDA machine (install `jax[cuda12]`), and "
-          "`benchmarks/bench_sweep.py` measures batched sweeps.")
-    with open(path, "w") as f:
-        f.write("\n".join(L) + "\n")
+def run_section(section: report.Section) -> bool:
+    """Run the script of one section of the report in a subprocess; False when it failed or
+    its optional package is missing (its JSON, if any, then stays as it was)."""
+    if section.needs and importlib.util.find_spec(section.needs) is None:
+        _log(f"skipped {section.json}: {section.needs} is not installed")
+        return False
+    _log(f"running {section.command}")
+    env = {**os.environ, **dict(section.env)}
+    done = subprocess.run([sys.executable, str(HERE / section.script), *section.args], cwd=ROOT, env=env)
+    if done.returncode:
+        _log(f"{section.script} failed (exit status {done.returncode}); {section.json} keeps its older result")
+    return done.returncode == 0
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test of the suite")
-    ap.add_argument("--out", default=str(HERE / "RESULTS.md"))
-    ap.add_argument("--json", default="results.json",
-                    help="a file name (in benchmarks/results/) or a path (default: %(default)s)")
-    ap.add_argument("--skip", default="", help="comma-separated sections to skip")
-    ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the existing JSON")
+    ap.add_argument("--quick", action="store_true", help="tiny sizes for this script's own sections (smoke test)")
+    ap.add_argument("--only", default="", help="comma-separated JSON names (report.SECTIONS) to measure")
+    ap.add_argument("--skip", default="", help="comma-separated own sections to skip: crocoddyl,speed,warm,"
+                                               "coldwarm,batched")
+    ap.add_argument("--report-only", action="store_true", help="rewrite RESULTS.md from the JSONs there are")
     args = ap.parse_args(argv)
-    if args.report_only:
-        with open(result_path(args.json)) as f:
-            write_report(json.load(f), args.out)
-        return
-    skip = set(filter(None, args.skip.split(",")))
-    t0 = time.perf_counter()
-    N = 200 if args.quick else 1000
-    R = {"machine": machine_info(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "quick": args.quick,
-         "loadavg": {"start": os.getloadavg()[0]}}
-    R["crocoddyl"] = {"skipped": True} if "crocoddyl" in skip else crocoddyl_section(N)
-    _log(f"crocoddyl: {json.dumps(R['crocoddyl'])[:400]}")
-    R["speed"] = [] if "speed" in skip else speed(
-        [250, 500] if args.quick else [250, 500, 1000, 2000, 4000], [jnp.float64, jnp.float32])
-    R["warm_step"] = {} if "warm" in skip else warm_step(N)
-    R["cold_vs_warm"] = [] if "coldwarm" in skip else cold_vs_warm(N, args.quick)
-    R["batched"] = {"solves": [], "closed_loops": [{"steps_per_run": 0}]} if "batched" in skip else batched(
-        N, [1, 8] if args.quick else [1, 8, 64, 256], 20 if args.quick else 100)
-    gpu_path = RESULTS_DIR / "gpu_results.json"  # optional: GPU numbers measured elsewhere
-    if gpu_path.exists():
-        with open(gpu_path) as f:
-            R["gpu"] = json.load(f)
-    speed_1000 = next((r for r in R["speed"] if r["N"] == N and r["dtype"] == "float64"), {})
-    default = R["warm_step"].get("default", {})
-    croc = R["crocoddyl"].get("crocoddyl_ms_per_iteration")
-    R["headline"] = {
-        "ms_per_iteration_cold": speed_1000.get("ms_per_iteration_parallel"),
-        "ms_per_iteration_cold_staged": speed_1000.get("ms_per_iteration_staged"),
-        "ms_per_warm_mpc_step": default.get("ms_per_warm_step"),
-        "realtime_factor": default.get("realtime_factor"),
-        "crocoddyl_ms_per_iteration": croc,
-        "crocoddyl_over_jilqr": (croc / speed_1000["ms_per_iteration_parallel"]) if croc and speed_1000 else None,
-    }
-    R.update(R["headline"])
-    R["total_s"] = time.perf_counter() - t0
-    R["loadavg"]["end"] = os.getloadavg()[0]
-    path = write_result(args.json, R)
-    write_report(R, args.out)
-    _log(f"wrote {args.out} and {path} ({R['total_s']:.0f} s)")
+    if not args.report_only:
+        only = set(filter(None, args.only.split(",")))
+        if args.quick:
+            measure(True, set(filter(None, args.skip.split(","))), "results_quick.json")
+            return
+        names = list(dict.fromkeys(s.json for s in report.SECTIONS))
+        for name in names:
+            if only and name not in only:
+                continue
+            if name == "results.json":
+                measure(False, set(filter(None, args.skip.split(","))), name)
+            else:
+                run_section(next(s for s in report.SECTIONS if s.json == name))
+    _log(f"wrote {report.write()}")
 
 
 if __name__ == "__main__":

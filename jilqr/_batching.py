@@ -35,7 +35,7 @@ from jax.custom_batching import custom_vmap
 def chunk_size(batch: int) -> int:
     """Sub-batch size for a batch of `batch` members: an eighth of it, at least one. Not
     tuned: at batch 64 a vmapped warm acrobot step cost 264 ms against 36 ms at batch 8
-    (benchmarks/bench_batched_pieces.py), so a sub-batch of 8 costs a seventh of the whole
+    (benchmarks/studies/bench_batched_pieces.py), so a sub-batch of 8 costs a seventh of the whole
     batch; the whole batch runs once more than `chunk` members are active."""
     return max(1, batch // 8)
 

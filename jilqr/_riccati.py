@@ -182,7 +182,7 @@ def scan_unroll(m: int, second_order: bool) -> int:
     bigger body (a Cholesky or box QP for m > 1, a Hessian of the dynamics) gains nothing
     from it, and XLA compiles every unrolled copy: unrolled by 1, m > 1 solves compile in
     0.5-0.8 of the time and run in 0.75-0.95 of it, exact ones compile 2.7-3.5 times faster
-    (benchmarks/bench_scan_unroll.py, docs/design.md "Exact second order").
+    (benchmarks/studies/bench_scan_unroll.py, docs/design.md "Exact second order").
     """
     return 8 if m == 1 and not second_order else 1
 

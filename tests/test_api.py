@@ -261,8 +261,9 @@ def test_private_name_checker_can_fail():
 
 def test_benchmarks_use_the_public_api_only():
     bench = os.path.join(ROOT, "benchmarks")
-    files = sorted(f for f in os.listdir(bench) if f.endswith(".py"))
-    assert "bench_sweep.py" in files and "run_all.py" in files
+    files = sorted(os.path.relpath(os.path.join(d, f), bench) for d, _, names in os.walk(bench)
+                   for f in names if f.endswith(".py"))
+    assert "bench_sweep.py" in files and "run_all.py" in files and "studies/limits_study.py" in files
     bad = {}
     for f in files:
         with open(os.path.join(bench, f)) as fh:

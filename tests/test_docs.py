@@ -1,5 +1,5 @@
 """The documentation: the README is a front page, no text points to an issue tracker that is
-not in the repository, study outputs live under results/, and the built site (``make docs``,
+not in the repository, study outputs live under benchmarks/studies/results/, and the built site (``make docs``,
 when site/ exists) has an API entry for every public name.
 
 Fast: no solve runs; the API check reads the HTML that ``mkdocs build`` wrote.
@@ -69,7 +69,7 @@ def test_no_issue_tracker_references():
 
 def test_study_outputs_are_under_results():
     stray = [str(p.relative_to(ROOT)) for p in (ROOT / "docs").rglob("*") if p.suffix in RESULT_SUFFIXES]
-    assert not stray, f"study outputs belong in results/, not docs/: {stray}"
+    assert not stray, f"study outputs belong in benchmarks/studies/results/, not docs/: {stray}"
 
 
 def test_every_notebook_is_in_the_site_nav():

@@ -1,11 +1,11 @@
 """mkdocs hook: serve files that live outside docs/ as part of the site, and keep the
 Markdown's repository-relative links working in both places.
 
-The study outputs (``results/``), the notebooks (``notebooks/``), the benchmark report
-(``benchmarks/RESULTS.md`` and ``benchmarks/results/``) and ``CHANGELOG.md`` stay where the
-scripts and tests expect them. Each is added to the site under its repository path, and a
-link written relative to the page's own file in the repository (``../results/sweep/x.png``
-from ``docs/noise-sweeps.md``, which is what a repository browser follows) is rewritten to
+The studies' index and outputs (``benchmarks/studies/README.md``, ``benchmarks/studies/results/``),
+the notebooks (``notebooks/``), the benchmark report (``benchmarks/RESULTS.md`` and
+``benchmarks/results/``) and ``CHANGELOG.md`` stay where the scripts and tests expect them. Each is added to the site under its repository path, and a
+link written relative to the page's own file in the repository
+(``../benchmarks/studies/results/sweep/x.png`` from ``docs/noise-sweeps.md``, which is what a repository browser follows) is rewritten to
 the same file's place in the site. mkdocs then checks every link as usual (``--strict``).
 """
 
@@ -21,7 +21,7 @@ from mkdocs.structure.files import File, Files
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 DOCS = "docs"
 # Repository paths (files or folders) added to the site at the same path.
-MOUNTS = ("results", "notebooks", "benchmarks/RESULTS.md", "benchmarks/results", "CHANGELOG.md")
+MOUNTS = ("benchmarks/studies/results", "benchmarks/studies/README.md", "notebooks", "benchmarks/RESULTS.md", "benchmarks/results", "CHANGELOG.md")
 SKIP = (".ipynb_checkpoints", "__pycache__")
 
 _LINK = re.compile(r"(!?\[[^\]]*\]\()([^)\s]+)((?:\s+\"[^\"]*\")?\))")

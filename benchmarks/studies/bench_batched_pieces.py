@@ -3,18 +3,22 @@ and vmapped over B copies of one warm state (the acrobot paper scenario, 300 noi
 into the swing-up), median of 7 after a warm-up, `block_until_ready`, the unbatched and the
 batched call timed round-robin (`_harness.round_robin`).
 
-    .venv/bin/python benchmarks/bench_batched_pieces.py B     (e.g. 8 or 64)
+    .venv/bin/python benchmarks/studies/bench_batched_pieces.py B     (e.g. 8 or 64)
 """
 
 from __future__ import annotations
 
 import argparse
+import pathlib
+import sys
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # benchmarks/: _harness
 from _harness import round_robin  # noqa: E402
 
 import jilqr  # noqa: E402

@@ -8,7 +8,8 @@ Each finished call is appended to a JSON-lines file, so an interrupted study res
 it stopped: rerun the same command.
 
     taskset -c 1 env XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1" \
-        PYTHONPATH=$PWD python benchmarks/robustness_study.py --out results/robustness/study.jsonl
+        PYTHONPATH=$PWD python benchmarks/studies/robustness_study.py \
+        --out benchmarks/studies/results/robustness/study.jsonl
 
 Public API only.
 """
@@ -132,7 +133,7 @@ def jobs():
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="results/robustness/study.jsonl")
+    ap.add_argument("--out", default="benchmarks/studies/results/robustness/study.jsonl")
     ap.add_argument("--only", default=None, help="comma-separated job-name prefixes")
     ap.add_argument("--report", default=None, metavar="MD",
                     help="write the tables of the results so far to MD (and the figure beside it); run nothing; "

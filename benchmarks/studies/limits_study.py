@@ -3,10 +3,10 @@
 For each limit, the paper's closed loop (`jilqr.mpc.run`, default `MPCOptions`, zero initial
 guess, no noise) runs with ``bounds=(-u_max, u_max)`` at the paper's horizon N = 1000 and, if
 that does not reach the goal within its budget (N + 500 steps), at longer horizons. Writes
-``results/limits/limits.json`` and ``results/limits/swingup_limits.png`` (steps against the limit,
+``benchmarks/studies/results/limits/limits.json`` and ``.../swingup_limits.png`` (steps against the limit,
 and the applied torque over time).
 
-Usage: ``python benchmarks/limits_study.py [--limits inf,3,2,1.5,1] [--horizons 1000,1500,2000]``
+Usage: ``python benchmarks/studies/limits_study.py [--limits inf,3,2,1.5,1] [--horizons 1000,1500,2000]``
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ import argparse
 import json
 import math
 import os
+import pathlib
+import sys
 import time
 
 import jax
@@ -23,12 +25,14 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # benchmarks/: _harness
 from _harness import write_result  # noqa: E402
 
 import jilqr  # noqa: E402
 from jilqr.systems import acrobot  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def run_one(u_max: float, N: int):
@@ -53,7 +57,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--limits", default="inf,3,2,1.5,1")
     ap.add_argument("--horizons", default="1000,1500,2000")
-    ap.add_argument("--out", default=os.path.join(ROOT, "results", "limits"))
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "limits"))
     args = ap.parse_args(argv)
     limits = [float(v) for v in args.limits.split(",")]
     horizons = [int(v) for v in args.horizons.split(",")]

@@ -1,14 +1,16 @@
-"""The headline numbers of the suite in about a minute: cold-solve ms per iteration
-(parallel and staged line search) and the default closed loop's warm-step time and
-real-time factor, for a quick re-check on a quiet machine.
+"""The headline of benchmarks/RESULTS.md in about a minute (`make bench-quick`): cold-solve
+ms per iteration (parallel and staged line search) and the default closed loop's warm-step
+time and real-time factor, on the paper's acrobot (N = 1000, float64).
 
-    .venv/bin/python benchmarks/quiet_check.py
+    .venv/bin/python benchmarks/headline.py     # writes benchmarks/results/headline.json
+
+Timings: a warm-up call, then the median of 7 cold solves and of 3 closed loops, with
+`block_until_ready`; compilation is outside the timed calls.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import time
 
@@ -17,7 +19,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
-from _harness import timeit  # noqa: E402
+from _harness import timeit, write_result  # noqa: E402
 
 import jilqr  # noqa: E402
 from jilqr.systems import acrobot  # noqa: E402
@@ -27,7 +29,7 @@ def main():
     p = acrobot.default_params()
     x0 = acrobot.x0()
     U0 = jnp.zeros((1000, 1))
-    out = {"loadavg_start": os.getloadavg()[0]}
+    out = {}
     for ls in ("parallel", "staged"):
         opts = jilqr.Options.paper(line_search=ls)
         sol = jilqr.solve(acrobot.problem(), x0, U0, p, opts)
@@ -52,9 +54,9 @@ def main():
         "closed_loop_wall_s": wall,
         "realtime_factor": steps * 0.005 / wall,
         "ms_per_warm_mpc_step": 1e3 * (wall - cold) / (steps - 1),
-        "loadavg_end": os.getloadavg()[0],
     })
     print(json.dumps(out, indent=1))
+    print("wrote", write_result("headline.json", out))
 
 
 if __name__ == "__main__":

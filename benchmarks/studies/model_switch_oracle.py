@@ -7,13 +7,15 @@ zero inputs, "cold": a fresh solve from the current state). K = 0 is an MPC with
 model. The plant has one parameter scaled (default I1 x0.8), Euler, N = 1000, budget
 N + 500 steps, goal error < 0.01. Public API only.
 
-    python benchmarks/model_switch_oracle.py [--plant I1=0.8] [--switch 0,50,150] [--noise 0] [--seeds 1]
-        [--out benchmarks/results/model_switch_oracle.json]
+    python benchmarks/studies/model_switch_oracle.py [--plant I1=0.8] [--switch 0,50,150] [--noise 0] [--seeds 1]
+        [--out benchmarks/studies/results/oracle/model_switch_oracle.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import pathlib
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +23,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # benchmarks/: _harness
 from _harness import write_result  # noqa: E402
 
 import jilqr  # noqa: E402
@@ -36,8 +39,8 @@ def main(argv=None):
     ap.add_argument("--modes", default="warm,cold")
     ap.add_argument("--noise", type=float, default=0.0)
     ap.add_argument("--seeds", type=int, default=1)
-    ap.add_argument("--out", default="model_switch_oracle.json",
-                    help="a file name (written into benchmarks/results/) or a path (default: %(default)s)")
+    ap.add_argument("--out", default=str(pathlib.Path(__file__).resolve().parent / "results" / "oracle"
+                                      / "model_switch_oracle.json"))
     args = ap.parse_args(argv)
     S = jilqr.systems.get("acrobot")
     N = S.mpc.horizon

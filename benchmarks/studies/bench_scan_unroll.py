@@ -12,8 +12,8 @@
    compile seconds, milliseconds per solve, and how far U moved.
 
        git archive <commit> jilqr | tar -x -C /tmp/old && mv /tmp/old/jilqr /tmp/old/jilqr_old
-       PYTHONPATH=/tmp/old python benchmarks/bench_scan_unroll.py --old-package jilqr_old \\
-           --out benchmarks/results/scan_unroll.json
+       PYTHONPATH=/tmp/old python benchmarks/studies/bench_scan_unroll.py --old-package jilqr_old \\
+           --out benchmarks/studies/results/scan_unroll.json
 
 Problems, cold: the paper's acrobot (`Options.paper()`, N = 1000, flat, one input), the
 unicycle (flat, two inputs) and the 3D quadrotor (a unit-quaternion state, four inputs),
@@ -27,6 +27,7 @@ import argparse
 import importlib
 import json
 import pathlib
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +35,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # benchmarks/: _harness
 import _harness  # noqa: E402
 
 import jilqr  # noqa: E402
@@ -127,11 +129,11 @@ def solve_rows(old_package, rounds):
 
 
 def report_section(result) -> str:
-    """The section of RESULTS.md (`run_all.py` includes it from results/scan_unroll.json)."""
+    """The study's tables in Markdown (printed by `main`)."""
     rows = result["backward"]
     u0 = rows[0]["unroll"]
     lines = ["## The backward scan's unroll factor", "",
-             f"`{result['command']}` (writes `benchmarks/results/scan_unroll.json`), float64, the 2-core CPU "
+             f"`{result['command']}` (writes `benchmarks/studies/results/scan_unroll.json`), float64, the 2-core CPU "
              f"(load average {', '.join(f'{v:.1f}' for v in result['load_average'])}), round-robin in one process.",
              "", f"**The backward pass alone**, jitted, at the cold start's derivatives (ratios to unroll {u0}; "
              f"\"bit-identical\": the gains and expected reductions equal unroll {u0}'s):", "",
@@ -171,10 +173,10 @@ def main(argv=None):
         result["solve"] = solve_rows(a.old_package, a.rounds)
         result["old_package"] = a.old_package
     result["load_average"] = [float(v) for v in pathlib.Path("/proc/loadavg").read_text().split()[:3]]
-    cmd = "python benchmarks/bench_scan_unroll.py --unrolls " + a.unrolls
+    cmd = "python benchmarks/studies/bench_scan_unroll.py --unrolls " + a.unrolls
     if a.old_package:
         cmd = "PYTHONPATH=/tmp/old " + cmd + " --old-package " + a.old_package
-    result.update({"machine": _harness.machine_info(), "command": cmd})
+    result.update({"stamp": _harness.stamp(cmd), "machine": _harness.machine_info(), "command": cmd})
     print(report_section(result))
     if a.out:
         pathlib.Path(a.out).write_text(json.dumps(result, indent=1) + "\n")

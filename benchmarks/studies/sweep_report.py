@@ -4,7 +4,7 @@ batches; rerunning the same command resumes it). Success rate per noise std with
 95 % Wilson interval, steps to goal, warm iterations, wall time, and a histogram of the
 steps to goal.
 
-    .venv/bin/python benchmarks/sweep_report.py DIR [--out results/sweep/seeds1000_report]
+    .venv/bin/python benchmarks/studies/sweep_report.py DIR [--out benchmarks/studies/results/sweep/seeds1000_report]
 """
 
 from __future__ import annotations
