@@ -35,8 +35,9 @@ demo: $(STAMP)
 # (JILQR_TEST_CACHE=0 turns it off; tests/conftest.py). tests/conftest.py frees compiled
 # programs after each module: a worker that kept them all ran out of memory mappings
 # (vm.max_map_count) and XLA's compiler crashed it. If a worker still crashes,
-# tests/run_suite.py runs its tests again (two rounds at most); a test that fails its
-# assertions is never retried.
+# tests/run_suite.py prints a banner on stderr naming its tests, counts it in the run's last
+# line ("run_suite: N crashed workers") and runs its tests again (two rounds at most); a test
+# that fails its assertions is never retried.
 JILQR_TEST_CACHE ?= run
 export JILQR_TEST_CACHE
 # XLA's elemental CPU emitters instead of its MLIR fusion emitters: 60 % of the compile time,
