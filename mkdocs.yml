@@ -168,6 +168,7 @@ nav:
   - Paper reproduction: reproduction.md
   - Benchmarks:
       - Speed and throughput: benchmarks/RESULTS.md
+      - Studies: benchmarks/studies/README.md
       - Noise sweeps: noise-sweeps.md
       - Torque limits: limits.md
       - A wrong model: robustness.md
@@ -176,4 +177,4 @@ nav:
 
 # Result pages of the studies (summary.md, report.md) are linked from the study pages.
 not_in_nav: |
-  /benchmarks/studies/**
+  /benchmarks/studies/results/**
