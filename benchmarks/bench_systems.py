@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from _harness import compile_mpc_run, machine_info, round_robin, write_result
+from bench_crocoddyl import _history_callback
 
 import jilqr
 import jilqr.systems
@@ -162,20 +163,12 @@ def bench_crocoddyl_unicycle(repeats: int, N: int = 200, starts=((1.0, 0.0, 0.0)
         out["skipped"] = "Crocoddyl's unicycle differs from jilqr's (see check): not timed"
         return out
 
-    class Count(crocoddyl.CallbackAbstract):
-        def __init__(self):
-            crocoddyl.CallbackAbstract.__init__(self)
-            self.costs = []
-
-        def __call__(self, solver):
-            self.costs.append(float(solver.cost))
-
     def croc_solve(x0, callback=False, nthreads=1):
         problem, _ = _croc_problem(crocoddyl, N, x0)
         if nthreads is not None:
             problem.nthreads = nthreads
         solver = crocoddyl.SolverDDP(problem)
-        cb = Count()
+        cb = _history_callback(crocoddyl)
         if callback:
             solver.setCallbacks([cb])
         xs, us = [], [np.zeros(2) for _ in range(N)]
