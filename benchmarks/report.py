@@ -334,7 +334,9 @@ def write(path: Path = HERE / "RESULTS.md") -> Path:
         "command of its measurement.", "",
         "The paper's acrobot, N = 1000, float64, `Options.paper()`, unless a section says otherwise. Times are "
         "medians after a warm-up call, with `block_until_ready`. A load near the core count means another "
-        "process shared the CPU: compare ratios within one table, not absolute times across tables.", "",
+        "process shared the CPU: compare ratios within one table, not absolute times across tables. The paper's "
+        "numbers beside ours: docs/reproduction.md (`python benchmarks/reproduction.py`); the studies: "
+        "benchmarks/studies/README.md.", "",
         f"Measured on this commit's code: {len(SECTIONS) - len(stale) - len(missing)} of {len(SECTIONS)} sections. "
         + (f"On older code: {', '.join(stale)}. " if stale else "")
         + (f"Not measured: {', '.join(missing)}." if missing else ""), "",
