@@ -198,8 +198,9 @@ def git(*args: str) -> str | None:
     return out.stdout.strip()
 
 
-# What a measurement depends on: the library and the benchmark scripts.
-CODE_PATHS = ("jilqr", "benchmarks")
+# What a measurement depends on: the library and the benchmark scripts (git pathspecs; the
+# JSONs and the report beside them are not code).
+CODE_PATHS = ("jilqr", "benchmarks/*.py")
 
 
 def stamp(command: str | None = None) -> dict:
