@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DOCS_STAMP := $(VENV)/.installed-docs
 
-.PHONY: venv demo test test-all lint bench docs docs-serve clean
+.PHONY: venv demo test test-all lint bench bench-quick docs docs-serve clean
 
 # The venv is filled by uv (installed first, with the interpreter's own pip), pip included for
 # the venv's users: `make venv` 5.3 s against pip's 36.1 s, the same versions. If that path
@@ -35,8 +35,9 @@ demo: $(STAMP)
 # (JILQR_TEST_CACHE=0 turns it off; tests/conftest.py). tests/conftest.py frees compiled
 # programs after each module: a worker that kept them all ran out of memory mappings
 # (vm.max_map_count) and XLA's compiler crashed it. If a worker still crashes,
-# tests/run_suite.py runs its tests again (two rounds at most); a test that fails its
-# assertions is never retried.
+# tests/run_suite.py prints a banner on stderr naming its tests, counts it in the run's last
+# line ("run_suite: N crashed workers") and runs its tests again (two rounds at most); a test
+# that fails its assertions is never retried.
 JILQR_TEST_CACHE ?= run
 export JILQR_TEST_CACHE
 # XLA's elemental CPU emitters instead of its MLIR fusion emitters: 60 % of the compile time,
@@ -59,9 +60,18 @@ lint: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q
 
+# The benchmark report, benchmarks/RESULTS.md, is written from the JSONs in benchmarks/results/
+# (benchmarks/report.py); each table names the commit, date, machine, versions and load of its
+# measurement. `make bench` measures every section again (hours on 2 cores; the `bench` extra
+# adds Crocoddyl for its comparisons), `make bench-quick` the headline only (about a minute),
+# and both rewrite the report.
 bench: $(STAMP)
 	$(INSTALL) -e '.[dev,bench]'
 	$(PY) benchmarks/run_all.py
+
+bench-quick: $(STAMP)
+	$(PY) benchmarks/headline.py
+	$(PY) benchmarks/report.py
 
 # The documentation site (mkdocs.yml): `make docs` builds site/ with --strict (a warning, a
 # broken link or anchor, fails it); `make docs-serve` serves it on http://127.0.0.1:8000.

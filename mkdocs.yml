@@ -10,7 +10,7 @@ use_directory_urls: false
 exclude_docs: |
   /_hooks/
 
-# Files outside docs/ that the site serves under their repository paths (results/,
+# Files outside docs/ that the site serves under their repository paths (benchmarks/studies/,
 # notebooks/, benchmarks/RESULTS.md, benchmarks/results/, CHANGELOG.md); links written
 # relative to the page's file in the repository are mapped onto them.
 hooks:
@@ -30,7 +30,7 @@ validation:
 
 watch:
   - jilqr
-  - results
+  - benchmarks/studies
   - notebooks
   - benchmarks/RESULTS.md
   - README.md
@@ -171,6 +171,7 @@ nav:
   - Paper reproduction: reproduction.md
   - Benchmarks:
       - Speed and throughput: benchmarks/RESULTS.md
+      - Studies: benchmarks/studies/README.md
       - Noise sweeps: noise-sweeps.md
       - Torque limits: limits.md
       - A wrong model: robustness.md
@@ -179,4 +180,4 @@ nav:
 
 # Result pages of the studies (summary.md, report.md) are linked from the study pages.
 not_in_nav: |
-  /results/**
+  /benchmarks/studies/results/**
