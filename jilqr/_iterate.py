@@ -29,6 +29,7 @@ class _Carry(NamedTuple):
     k: jax.Array
     mu: jax.Array
     delta: jax.Array  # Delta_mu of eq. 10, 11
+    retried: jax.Array  # the flat-model retry at mu = 0 was used since the last accepted step
     iteration: jax.Array
     status: jax.Array
     done: jax.Array
@@ -99,6 +100,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         k=jnp.zeros((N, m), dtype),
         mu=mu0,
         delta=jnp.asarray(1.0, dtype),
+        retried=jnp.asarray(False),
         iteration=jnp.asarray(0, jnp.int32),
         status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
         done=~ok0 if active is None else ~ok0 | ~active,
@@ -161,6 +163,15 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         # unregularized model predicts less than tol is also convergence: it only
         # rejected round-off.
         tol_ = options.tol if tol is None else tol
+        # A rejected step whose regularized model already predicts less than tol cannot be
+        # helped by more regularization (it only predicts less): try the unregularized
+        # model next, once per run of rejections, which either converges by the test below
+        # or finds a step. Without this, a flat cost (every input on its bound, a reached
+        # goal) climbs to mu_max.
+        flat = bp.ok & ~ls.found & (c.mu > options.mu_min) & (expected_full < tol_) & ~c.retried
+        mu = jnp.where(flat, 0.0, mu)
+        delta = jnp.where(flat, 1.0, delta)
+        retried = (c.retried | flat) & ~accepted
         converged = (accepted & (dcost < tol_)) | (
             bp.ok & ~ls.found & (c.mu <= options.mu_min) & (expected_full < tol_)
         )
@@ -193,6 +204,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
             k=jnp.where(bp.ok, bp.k, c.k),
             mu=mu,
             delta=delta,
+            retried=retried,
             iteration=iteration,
             status=status,
             done=done,

@@ -518,3 +518,88 @@ def test_mjcf_cartpole_accelerations_equal_the_hand_written_equations():
                               I=m.body_inertia[2][1], g=-m.opt.gravity[2])
         hw = cartpole.continuous_dynamics(jnp.asarray(flip * x), jnp.asarray(u), P._replace(model=mp))
         np.testing.assert_allclose(flip[2:] * np.asarray(hw)[2:], qacc, rtol=1e-12, atol=1e-12)
+
+
+# ------------------------------------------------------------------------ the reacher, solved
+
+
+def test_a_control_on_its_bound_keeps_its_derivative():
+    """MuJoCo clamps ctrl to ctrlrange; the model's derivative at a control exactly on its
+    bound is the one inside (a tie-splitting clip would halve it), zero outside. Judge:
+    one-sided finite differences from inside."""
+    model = jm.load(gym_asset("reacher.xml"))
+    x = model.state()
+    jac = jax.jit(jax.jacfwd(model.step, argnums=1))
+    step = jax.jit(model.step)
+    h = 1e-6
+    fd = (np.asarray(step(x, jnp.array([1.0, 0.0]))) - np.asarray(step(x, jnp.array([1.0 - h, 0.0])))) / h
+    np.testing.assert_allclose(np.asarray(jac(x, jnp.array([1.0, 0.0])))[:, 0], fd, atol=1e-5)
+    assert np.all(np.asarray(jac(x, jnp.array([1.1, 0.0])))[:, 0] == 0)
+
+
+@pytest.mark.parametrize("backend", ["rigid", pytest.param("mjx", marks=pytest.mark.slow)])
+def test_reacher_plan_replayed_in_mujoco_c_reaches_its_target(backend):
+    """gymnasium's reacher with a cost on its fingertip written with the task-space helpers,
+    solved with its ctrlrange as bounds: the status is converged, and the plan replayed in
+    MuJoCo C (mj_step, RK4) brings the fingertip to the target to 1e-4."""
+    model = jm.load(gym_asset("reacher.xml"), backend=backend)
+    target = jnp.array([0.15, 0.1])
+
+    def tip(x):
+        return model.body_position(x, "fingertip")[:2]
+
+    def running(x, u, p):
+        return jnp.sum((tip(x) - target) ** 2) + 1e-4 * jnp.sum(u * u)
+
+    def final(x, p):
+        return 1000 * jnp.sum((tip(x) - target) ** 2) + 0.1 * jnp.sum(x[4:6] ** 2)
+
+    x0 = model.state(np.r_[0, 0, target])
+    sol = jax.jit(lambda x0: jilqr.solve(model.problem(running, final), x0, jnp.zeros((50, 2)), None,
+                                         bounds=model.ctrl_bounds()))(x0)
+    assert sol.status_name == "converged"
+    m = model.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(x0[: m.nq])
+    for u in np.asarray(sol.U):
+        d.ctrl[:] = u
+        mujoco.mj_step(m, d)
+    mujoco.mj_kinematics(m, d)
+    tip_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "fingertip")
+    # measured: 2e-8 (rigid)
+    assert np.linalg.norm(d.xpos[tip_id][:2] - np.asarray(target)) < 1e-4
+
+
+def test_a_solve_with_every_input_on_its_bound_converges():
+    """The reacher pulled toward a target it can reach only with all inputs saturated,
+    without a control cost: the box QP clamps every input, the step is zero, and more
+    regularization cannot help. That is convergence, not `regularization_limit` (which it
+    reported before the flat-model retry). Judge: the single-shooting gradient of the cost by
+    autodiff pushes every input outward, against its bound."""
+    model = jm.load(gym_asset("reacher.xml"))
+    target = jnp.array([-0.0402, 0.1342])
+
+    def running(x, u, p):
+        return 10 * jnp.sum((model.body_position(x, "fingertip")[:2] - target) ** 2)
+
+    def final(x, p):
+        return 1000 * jnp.sum((model.body_position(x, "fingertip")[:2] - target) ** 2)
+
+    problem = model.problem(running, final)
+    x0 = model.state(np.r_[0, 0, target])
+    sol = jax.jit(lambda x0: jilqr.solve(problem, x0, jnp.zeros((50, 2)), None, bounds=model.ctrl_bounds()))(x0)
+    assert sol.status_name == "converged"
+
+    def cost(U):
+        def stage(x, u):
+            return model.step(x, u), running(x, u, None)
+        xN, c = jax.lax.scan(stage, x0, U)
+        return jnp.sum(c) + final(xN, None)
+
+    g = np.asarray(jax.jit(jax.grad(cost))(sol.U))
+    U = np.asarray(sol.U)
+    lo, hi = model.ctrl_bounds()
+    on_bound = (U == lo) | (U == hi)
+    assert on_bound.mean() > 0.9
+    # at a bound, the gradient points out of the box (or vanishes)
+    assert np.all(np.where(U == hi, g <= 1e-9, True)) and np.all(np.where(U == lo, g >= -1e-9, True))

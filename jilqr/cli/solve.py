@@ -66,7 +66,7 @@ def run(args) -> int:
     elif args.u_max is not None:
         limit = f", |u| <= {args.u_max:g}"
     else:  # the system's own actuator limits
-        limit = f", {bounds[0]:g} <= u <= {bounds[1]:g}"
+        limit = f", {_number(bounds[0])} <= u <= {_number(bounds[1])}"
     start = "cold" if args.start == "rollout" else "from the line to the goal,"
     print(f"{start} {s.name} solve ({cost}, init {init}, N={N}{limit}, {args.shooting} shooting, "
           f"{'' if args.derivatives == 'autodiff' else 'fd derivatives, '}{jnp.dtype(dtype).name})")
@@ -81,6 +81,14 @@ def run(args) -> int:
     print(f"  compile+run  {first:.2f} s, run {run_s * 1e3:.1f} ms "
           f"({run_s * 1e3 / max(its, 1):.2f} ms/iteration)")
     return 0
+
+
+def _number(v) -> str:
+    """A bound as text: ``-1`` or ``[-1, -2]``."""
+    import numpy as np
+
+    v = np.asarray(v, float)
+    return f"{float(v):g}" if v.ndim == 0 else "[" + ", ".join(f"{x:g}" for x in v) + "]"
 
 
 def register(sub):

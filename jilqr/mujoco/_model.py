@@ -281,7 +281,8 @@ class Model:
                      "sensor": self.mj_model.nsensor}[kind]
             names = [n for n in _names(self.mj_model, obj, count) if n]
             plural = "bodies" if kind == "body" else kind + "s"
-            raise ValueError(f"{self.name} has no {kind} named {name!r}; its {plural} are {names}")
+            listing = f"its {plural} are {names}" if names else f"it has no named {plural}"
+            raise ValueError(f"{self.name} has no {kind} named {name!r}; {listing}")
         return i
 
     def _pose(self, x, kind: str, i: int, params):
