@@ -258,3 +258,42 @@ def test_swingup_flags_u_max_animate_chunk_as_a_run(tmp_path, capsys):
     err = capsys.readouterr().err
     done = [int(m) for m in re.findall(r"\] (\d+)/5 ", err)]
     assert done == [0, 2, 4, 5], err
+
+
+def _reacher():
+    import importlib.util
+
+    spec = importlib.util.find_spec("gymnasium")
+    if spec is None:
+        pytest.skip("gymnasium is not installed")
+    return os.path.join(spec.submodule_search_locations[0], "envs", "mujoco", "assets", "reacher.xml")
+
+
+def test_solve_and_swingup_a_model_file(tmp_path, capsys):
+    """`--model FILE` with a reach task: the solve converges to the target, and swingup
+    writes the same JSON keys and figures as for a built-in system."""
+    reacher = _reacher()
+    task = ["--model", reacher, "--body", "fingertip", "--target", "0.1,-0.1,0.01", "--horizon", "20"]
+    assert cli.main(["solve", *task]) == 0
+    out = capsys.readouterr().out
+    assert "status       converged" in out and "[-1, -1] <= u <= [1, 1]" in out
+    err = float(re.search(r"goal error\s+([0-9.e-]+)", out).group(1))
+    assert err < 0.01
+    js = tmp_path / "run.json"
+    cli.main(["swingup", *task, "--max-steps", "5", "--json", str(js), "--out", str(tmp_path), "--quiet"])
+    summary = json.loads(js.read_text())
+    assert KEYS <= set(summary) and summary["system"] == "reacher.xml"
+    assert all((tmp_path / f).exists() for f in FIGURES)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["solve", "--site", "tip"], "--site applies with --model only"),
+    (["solve", "--model", "missing.xml", "--body", "b", "--target", "0,0,0"], "no model file"),
+    (["solve", "--model", "REACHER", "--body", "hand", "--target", "0,0,0"], "no body named 'hand'; its bodies are"),
+    (["solve", "--model", "REACHER", "--body", "fingertip", "--target", "0,0"], "--target: expected 3 numbers"),
+    (["solve", "--model", "REACHER", "--target", "0,0,0"], "give a site or a body with a target"),
+])
+def test_model_flag_errors(argv, message, capsys):
+    argv = [_reacher() if a == "REACHER" else a for a in argv]
+    assert cli.main(argv) == 2
+    assert message in capsys.readouterr().err

@@ -603,3 +603,26 @@ def test_a_solve_with_every_input_on_its_bound_converges():
     assert on_bound.mean() > 0.9
     # at a bound, the gradient points out of the box (or vanishes)
     assert np.all(np.where(U == hi, g <= 1e-9, True)) and np.all(np.where(U == lo, g >= -1e-9, True))
+
+
+def test_mujoco_c_plant_in_a_short_closed_loop_and_not_under_vmap():
+    """model.plant() in jilqr.mpc.run: each step applies its input once to MuJoCo C, and the
+    logged states are MuJoCo C's own trajectory under the logged inputs (replayed here on a
+    fresh MjData); under vmap it says it is not batched."""
+    from jilqr.systems import cartpole as C
+
+    m = jm.load(jm.CARTPOLE_XML, substeps=2)
+    P = C.default_params(jnp.float64)
+    prob = m.problem(lambda x, u, p: C.running_cost(x, u, P), lambda x, p: C.final_cost(x, P))
+    plant = m.plant()
+    opts = jilqr.mpc.MPCOptions(max_steps=5)
+    r = jilqr.mpc.run(prob, jnp.zeros(4), jnp.zeros((20, 1)), None, options=opts, plant=plant)
+    assert int(r.steps) == 5 and plant.simulation.steps == 5 and plant.realtime_factor > 0
+    data = mujoco.MjData(m.mj_model)
+    for i in range(5):
+        data.ctrl[:] = np.asarray(r.log.u[i])
+        mujoco.mj_step(m.mj_model, data)
+        mujoco.mj_step(m.mj_model, data)
+        np.testing.assert_allclose(np.concatenate([data.qpos, data.qvel]), np.asarray(r.log.x[i + 1]), atol=1e-12)
+    with pytest.raises(NotImplementedError, match="MuJoCoPlant is not batched"):
+        jax.vmap(lambda x: plant.dynamics(x, jnp.zeros(1)))(jnp.zeros((2, 4)))

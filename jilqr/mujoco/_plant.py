@@ -90,7 +90,18 @@ class MuJoCoC:
 
     def __call__(self, x, u, params=None):
         del params  # the plant is its own model
-        return io_callback(self._step, jax.ShapeDtypeStruct(x.shape, x.dtype), x, u, ordered=True)
+
+        @jax.custom_batching.custom_vmap
+        def mujoco_c(x, u):
+            return io_callback(self._step, jax.ShapeDtypeStruct(x.shape, x.dtype), x, u, ordered=True)
+
+        @mujoco_c.def_vmap
+        def _batched(axis_size, in_batched, x, u):
+            raise NotImplementedError("jilqr.mujoco.MuJoCoPlant is not batched: MuJoCo C steps one MjData, in "
+                                      "order. Run its loop for one robot, and use the model itself as the plant "
+                                      "of a vmapped loop or a sweep")
+
+        return mujoco_c(x, u)
 
 
 @jax.tree_util.register_pytree_node_class

@@ -37,7 +37,7 @@ class TaskParams(NamedTuple):
 
 def task_system(model: Model, *, site: str | None = None, body: str | None = None, target=None, goal_qpos=None,
                 x0=None, horizon: int = 100, position_weight: float = 10.0, final_position_weight: float = 1000.0,
-                state_weight: float = 0.01, velocity_weight: float = 1.0, control_weight: float = 1e-4,
+                state_weight: float = 1e-4, velocity_weight: float = 1.0, control_weight: float = 1e-4,
                 goal_tol: float = 0.01, mpc_steps: int | None = None, name: str | None = None) -> System:
     """A `jilqr.systems.System` for a task on `model`.
 
@@ -131,19 +131,19 @@ def task_system(model: Model, *, site: str | None = None, body: str | None = Non
 
     kin_bodies = list(range(1, model.mj_model.nbody))
     parents = np.asarray(model.mj_model.body_parentid)
+    i, j = _drawing_plane(model, x0)
 
     def draw(ax, x, p, *, alpha=1.0, color=None):
-        k = model.backend.kinematics(None, jnp.asarray(x)[:nq])
-        xp = np.asarray(k.xpos)
+        xp = np.asarray(model.backend.kinematics(model.default_params(), jnp.asarray(x)[:nq]).xpos)
         artists = []
-        for b in kin_bodies:  # the kinematic tree projected on the x-z plane
+        for b in kin_bodies:  # the kinematic tree, projected on the plane it moves in most
             a = parents[b]
-            artists += ax.plot([xp[a, 0], xp[b, 0]], [xp[a, 2], xp[b, 2]], "-o", color=color or "C0", alpha=alpha,
+            artists += ax.plot([xp[a, i], xp[b, i]], [xp[a, j], xp[b, j]], "-o", color=color or "C0", alpha=alpha,
                                ms=3)
         if reach:
             pt = np.asarray(position(jnp.asarray(x), frame))
-            artists += ax.plot([pt[0]], [pt[2]], "o", color="C1", alpha=alpha, ms=5)
-            artists += ax.plot([target[0]], [target[2]], "x", color="C3", ms=8)
+            artists += ax.plot([pt[i]], [pt[j]], "o", color="C1", alpha=alpha, ms=5)
+            artists += ax.plot([target[i]], [target[j]], "x", color="C3", ms=8)
         return artists
 
     problem = Problem(dynamics, running_cost, final_cost, state=M)
@@ -160,3 +160,22 @@ def task_system(model: Model, *, site: str | None = None, body: str | None = Non
         mpc=MPCSetup(horizon, mpc_steps or 3 * horizon),
         input_bounds=None if not np.all(np.isfinite(np.r_[lo, hi])) else (tuple(lo), tuple(hi)),
     )
+
+
+def _drawing_plane(model: Model, x0) -> tuple[int, int]:
+    """The two world axes along which the bodies move most, over random configurations
+    (a planar reacher draws in x-y, an arm hanging in x-z)."""
+    m = model.mj_model
+    rng = np.random.default_rng(0)
+    spread = []
+    params = model.default_params()
+    for _ in range(8):
+        qpos = np.array(x0[: model.nq])
+        for jnt in range(m.njnt):
+            if m.jnt_type[jnt] in (2, 3):
+                lo, hi = m.jnt_range[jnt] if m.jnt_limited[jnt] else (-np.pi, np.pi)
+                qpos[m.jnt_qposadr[jnt]] = rng.uniform(lo, hi)
+        spread.append(np.asarray(model.backend.kinematics(params, jnp.asarray(qpos)).xpos))
+    var = np.var(np.stack(spread), axis=(0, 1))
+    i, j = sorted(np.argsort(var)[-2:].tolist())
+    return int(i), int(j)
