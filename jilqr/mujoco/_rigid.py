@@ -668,20 +668,30 @@ class RigidBackend:
         """The tangent of `_rnea` at fixed qacc, given the tangents of the motion axes (dcdof),
         of the bodies' placements (body_shift: each body's displacement as a motion; a spatial
         inertia moves as ``dI = s ×f I - I s ×m``), of the inertial parameters (dinertia6) and
-        of qvel. Forward-mode of `_rnea` written out, so that dI is never formed."""
+        of qvel. Forward-mode of `_rnea` written out, so that dI is never formed. None stands
+        for a zero tangent (dcdof and body_shift together), and its terms are skipped."""
         dtype = cdof.dtype
         anc = jnp.asarray(self.anc_dof, dtype)
         before = jnp.asarray(self.before, dtype)
-        qd, dqd = qvel[:, None], dqvel[:, None]
+        qd = qvel[:, None]
+        moved = dcdof is not None
         vj = cdof * qd
-        dvj = dcdof * qd + cdof * dqd
+        if moved and dqvel is not None:
+            dvj = dcdof * qd + cdof * dqvel[:, None]
+        else:
+            dvj = dcdof * qd if moved else cdof * dqvel[:, None]
         cvel, dcvel = anc @ vj, anc @ dvj
         vb, dvb = before @ vj, before @ dvj
         cdof_dot = _cross_motion(vb, cdof)
-        dcdof_dot = _cross_motion(dvb, cdof) + _cross_motion(vb, dcdof)
+        dcdof_dot = _cross_motion(dvb, cdof)
         acc0 = jnp.concatenate([jnp.zeros(3, dtype), -jnp.asarray(self.gravity, dtype)])
         cacc = acc0 + anc @ (cdof * qacc[:, None] + cdof_dot * qd)
-        dcacc = anc @ (dcdof * qacc[:, None] + dcdof_dot * qd + cdof_dot * dqd)
+        dacc_j = dcdof_dot * qd
+        if moved:
+            dacc_j = dacc_j + (dcdof * qacc[:, None] + _cross_motion(vb, dcdof) * qd)
+        if dqvel is not None:
+            dacc_j = dacc_j + cdof_dot * dqvel[:, None]
+        dcacc = anc @ dacc_j
 
         def apply(inertia, v):
             return jnp.einsum("bij,bj->bi", inertia, v)
@@ -689,13 +699,17 @@ class RigidBackend:
         ia = apply(inertia6, cacc)
         h = apply(inertia6, cvel)
         f = ia + _cross_force(cvel, h)
-        dia = _cross_force(body_shift, ia) + apply(inertia6, dcacc - _cross_motion(body_shift, cacc))
-        dh = _cross_force(body_shift, h) + apply(inertia6, dcvel - _cross_motion(body_shift, cvel))
+        if moved:
+            dia = _cross_force(body_shift, ia) + apply(inertia6, dcacc - _cross_motion(body_shift, cacc))
+            dh = _cross_force(body_shift, h) + apply(inertia6, dcvel - _cross_motion(body_shift, cvel))
+        else:
+            dia, dh = apply(inertia6, dcacc), apply(inertia6, dcvel)
         if dinertia6 is not None:
             dia = dia + apply(dinertia6, cacc)
             dh = dh + apply(dinertia6, cvel)
         df = dia + _cross_force(dcvel, h) + _cross_force(cvel, dh)
-        return jnp.sum(dcdof * (anc.T @ f) + cdof * (anc.T @ df), axis=-1)
+        dtau = jnp.sum(cdof * (anc.T @ df), axis=-1)
+        return dtau + jnp.sum(dcdof * (anc.T @ f), axis=-1) if moved else dtau
 
     def _mass(self, cdof, inertia6, armature):
         """Composite-rigid-body mass matrix (nv, nv), armature on the diagonal."""
@@ -814,20 +828,26 @@ class RigidBackend:
         moves = jnp.asarray(self.moves, dtype)
         anc = jnp.asarray(self.anc_dof, dtype)
 
-        def column(delta, dqvel):
+        coordinates = jnp.asarray(self._coordinate_matrix(), dtype)
+
+        def forces(q, v):
+            return self._passive(params, q, v) + self._actuator(q, v, ctrl)
+
+        def position_column(delta):
             shift = frames.cdof * delta[:, None]
             dcdof = _cross_motion(moves @ shift, frames.cdof)
-            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, anc @ shift, None, dqvel)
+            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, anc @ shift, None, None)
             # passive and actuator forces depend on hinge and slide coordinates only
-            dqpos = jnp.asarray(self._coordinate_matrix(), dtype) @ delta
-            _, dforce = jax.jvp(
-                lambda q, v: self._passive(params, q, v) + self._actuator(q, v, ctrl), (qpos, qvel), (dqpos, dqvel)
-            )
+            _, dforce = jax.jvp(lambda q: forces(q, qvel), (qpos,), (coordinates @ delta,))
+            return drnea - dforce
+
+        def velocity_column(dqvel):
+            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, None, None, None, dqvel)
+            _, dforce = jax.jvp(lambda v: forces(qpos, v), (qvel,), (dqvel,))
             return drnea - dforce
 
         eye = jnp.eye(nv, dtype=dtype)
-        zero = jnp.zeros((nv, nv), dtype)
-        residual = jax.vmap(column)(jnp.concatenate([eye, zero]), jnp.concatenate([zero, eye]))  # (2nv, nv)
+        residual = jnp.concatenate([jax.vmap(position_column)(eye), jax.vmap(velocity_column)(eye)])  # (2nv, nv)
         dforce_du = jax.jacfwd(lambda u: self._actuator(qpos, qvel, u))(ctrl)  # (nv, nu)
         rhs = jnp.concatenate([-residual.T, dforce_du], axis=1)
         solved = cho_solve((factor, True), rhs)
