@@ -461,3 +461,26 @@ def test_interface(hand):
     with pytest.raises(ValueError, match=r"qvel: expected shape \(12,\)"):
         backend.qacc(params, qpos, qvel[:3], ctrl)
     assert hash(backend) != hash(RigidBackend.from_mjmodel(m))  # hashed by identity
+
+
+def test_float32_without_x64_in_a_fresh_process():
+    """With JAX's default float32 (x64 off), the parameters, qacc, its jacfwd and the explicit
+    derivatives are all float32 and finite."""
+    import subprocess
+    import sys
+
+    code = f"""
+import jax, mujoco, numpy as np
+from jilqr.mujoco._rigid import RigidBackend
+m = mujoco.MjModel.from_xml_string({HAND_XML!r})
+be = RigidBackend.from_mjmodel(m)
+p = be.default_params()
+q, v, u = m.qpos0, np.ones(m.nv), np.full(m.nu, 0.1)
+out = [p.body_mass, jax.jit(be.qacc)(p, q, v, u), jax.jit(jax.jacfwd(be.qacc, argnums=1))(p, q, v, u),
+       *jax.jit(be.qacc_derivatives)(p, q, v, u)]
+assert all(x.dtype == np.float32 and np.isfinite(x).all() for x in out), [x.dtype for x in out]
+print("ok")
+"""
+    env = {**os.environ, "JAX_ENABLE_X64": "0"}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]
