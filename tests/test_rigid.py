@@ -41,7 +41,7 @@ HAND_XML = """
       <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.04" mass="1"/>
       <body name="two" pos="0 0 -0.5" euler="5 10 0">
         <joint name="s1" type="slide" axis="1 0 0.3" damping="0.5" stiffness="2" springref="-0.1" ref="0.05"/>
-        <joint name="h2" type="hinge" axis="1 0 0" pos="0 0.05 0" armature="0.02"/>
+        <joint name="h2" type="hinge" axis="1 0 0" pos="0 0.05 0" armature="0.02" actuatorfrcrange="-2 2"/>
         <geom type="ellipsoid" size=".1 .05 .08" pos="0.02 0.03 -0.1" mass="0.5"/>
         <site name="tip" pos="0 0 -0.2"/>
       </body>
