@@ -226,6 +226,16 @@ def test_analytical_derivatives(hand, programs, zero_angular_velocity):
         np.testing.assert_allclose(c, n, rtol=0, atol=1e-7 * scale)
 
 
+def test_second_derivatives_through_the_rule(hand):
+    """The rule is itself differentiable: its Hessian equals autodiff's of the plain function."""
+    m, backend = hand
+    params = backend.default_params()
+    qpos, qvel, ctrl = _hand_state(m, True)
+    custom = jax.jit(jax.hessian(lambda q: backend.qacc(params, q, qvel, ctrl)[7]))(qpos)
+    plain = jax.jit(jax.hessian(lambda q: backend.qacc_autodiff(params, q, qvel, ctrl)[7]))(qpos)
+    np.testing.assert_allclose(custom, plain, rtol=0, atol=1e-11 * np.abs(plain).max())
+
+
 def test_quaternion_tangent_is_the_body_frame_rotation(hand):
     """The jvp along the ball's dq = q ⊗ (0, δ/2) equals the derivative along q ⊗ exp(t δ).
 
