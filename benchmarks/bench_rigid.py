@@ -16,6 +16,11 @@ no armature, damping or joint limits). Timed, 100 stages vmapped, on this machin
     one solve), equal to the others here because the Panda has hinges only;
 - ``pinocchio``: `pinocchio.computeABADerivatives` in a Python loop over the 100 stages.
 
+And one Panda reach solved with `jilqr.solve` on the backend (semi-implicit Euler, dt = 0.01,
+N = 100; the issue's costs: hand position 10 per stage (times dt) and 1000 at the end, 0.01 on
+the state's distance to the start, 1e-4 on the torques; gravity-compensating initial torques):
+the first call's wall time (trace, compile, solve) and a second call's, with the iterations.
+
 For each: compile seconds (`jax.jit(...).lower(...).compile()`) and the round-robin median of
 the run. The results go to benchmarks/results/bench_rigid.json.
 
@@ -123,6 +128,53 @@ def rnea_autodiff_qacc(backend):
     return lambda params, qpos, qvel, ctrl: qacc(params, qpos, qvel, ctrl, jnp.zeros_like(qvel))
 
 
+def panda_reach(backend, params, dt=0.01, horizon=100):
+    """The first and second `jilqr.solve` of a Panda reach on the rigid backend."""
+    import jilqr
+
+    nq, nv = backend.nq, backend.nv
+    q0 = jnp.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    x0 = jnp.concatenate([q0, jnp.zeros(nv)])
+    target = jnp.array([0.4, 0.3, 0.4])
+
+    def hand(x, p):
+        return backend.kinematics(p, x[:nq]).site_xpos[0]
+
+    def dynamics(x, u, p):
+        q, v = x[:nq], x[nq:]
+        v_next = v + dt * backend.qacc(p, q, v, u)
+        return jnp.concatenate([q + dt * v_next, v_next])
+
+    def running_cost(x, u, p):
+        e = hand(x, p) - target
+        return dt * (5.0 * e @ e + 0.005 * (x - x0) @ (x - x0) + 5e-5 * u @ u)
+
+    def final_cost(x, p):
+        e = hand(x, p) - target
+        return 500.0 * e @ e + 0.005 * (x - x0) @ (x - x0)
+
+    problem = jilqr.Problem(dynamics, running_cost, final_cost)
+    gravity = backend.rnea(params, q0, jnp.zeros(nv), jnp.zeros(nv))
+    U0 = jnp.tile(gravity, (horizon, 1))
+    solve = jax.jit(lambda x0, U0, p: jilqr.solve(problem, x0, U0, p))
+    t = time.perf_counter()
+    sol = jax.block_until_ready(solve(x0, U0, params))
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    sol = jax.block_until_ready(solve(x0, U0, params))
+    second = time.perf_counter() - t
+    iterations = int(sol.iterations)
+    return {
+        "first_call_s": first,
+        "solve_s": second,
+        "iterations": iterations,
+        "per_iteration_ms": second / max(iterations, 1) * 1e3,
+        "cost": float(sol.cost),
+        "status": sol.status_name,
+        "hand_error_m": float(jnp.linalg.norm(hand(sol.X[-1], params) - target)),
+    }
+
+
 def main():
     import pinocchio as pin
 
@@ -202,11 +254,13 @@ def main():
         "pinocchio": pin.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
+    result["panda_reach"] = panda_reach(backend, params)
     path = write_result("bench_rigid", result)
     print(f"{'':24s} {'compile s':>10s} {'run ms':>9s} {'min ms':>9s} {'b2b ms':>9s}")
     for name, row in rows.items():
         c = "" if row["compile_s"] is None else f"{row['compile_s']:.2f}"
         print(f"{name:24s} {c:>10s} {row['run_ms']:9.3f} {row['min_ms']:9.3f} {row['back_to_back_ms']:9.3f}")
+    print("panda reach:", result["panda_reach"])
     print(f"qacc vs MuJoCo {err_mj:.1e}, pinocchio ABA vs MuJoCo {err_pin:.1e}, Jacobians vs autodiff {agree}")
     print(f"wrote {path}")
 

@@ -137,6 +137,7 @@ def test_dynamics_and_kinematics_equal_mujoco(name):
     qacc = jax.jit(backend.qacc)
     mass = jax.jit(backend.mass_matrix)
     kin = jax.jit(backend.kinematics)
+    jacobians = jax.jit(backend.site_jacobians)
     rng = np.random.default_rng(0)
     for _ in range(3):
         qpos, qvel, ctrl = _random_state(m, rng)
@@ -147,6 +148,12 @@ def test_dynamics_and_kinematics_equal_mujoco(name):
         np.testing.assert_allclose(k.site_xpos, d.site_xpos, rtol=0, atol=1e-12)
         np.testing.assert_allclose(k.site_xmat, d.site_xmat.reshape(-1, 3, 3), rtol=0, atol=1e-12)
         np.testing.assert_allclose(mass(params, qpos), mass_ref, rtol=0, atol=1e-12)
+        jacp, jacr = jacobians(params, qpos)
+        for i in range(m.nsite):
+            ref_p, ref_r = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, ref_p, ref_r, i)
+            np.testing.assert_allclose(jacp[i], ref_p, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(jacr[i], ref_r, rtol=0, atol=1e-12)
         np.testing.assert_allclose(qacc(params, qpos, qvel, ctrl), d.qacc, rtol=1e-12, atol=1e-10)
 
 

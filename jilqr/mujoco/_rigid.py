@@ -628,6 +628,29 @@ class RigidBackend:
         frames = self._frames(qpos)
         return self._kinematics_from(frames)
 
+    def site_jacobians(self, params: RigidParams, qpos):
+        """Site Jacobians from the same recursion, equal to MuJoCo's `mj_jacSite`.
+
+        Args:
+            params: The parameters (unused; a uniform interface).
+            qpos: (nq,) positions.
+
+        Returns:
+            ``(jacp, jacr)``, each (nsite, 3, nv): the world-frame linear velocity of each site
+            and the world-frame angular velocity of its body per unit qvel.
+        """
+        del params
+        qpos = self._check("qpos", qpos, self.nq)
+        frames = self._frames(qpos)
+        kin = self._kinematics_from(frames)
+        dtype = qpos.dtype
+        moves = jnp.asarray(self.anc_dof[self.site_bodyid], dtype)[:, None, :]  # (nsite, 1, nv)
+        angular = frames.cdof[:, :3].T  # (3, nv)
+        linear = frames.cdof[:, 3:].T
+        # the velocity of the point p: v_O + ω × p, per dof
+        jacp = linear[None] + jnp.cross(angular.T[None, :, :], kin.site_xpos[:, None, :]).swapaxes(1, 2)
+        return jacp * moves, angular[None] * moves
+
     def _kinematics_from(self, frames):
         dtype = frames.xpos.dtype
         bid = self.site_bodyid
