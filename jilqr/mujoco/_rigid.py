@@ -321,6 +321,7 @@ class RigidBackend:
     body_iquat_mat: np.ndarray  # (nbody, 3, 3) rotation of the principal-axes frame in the body frame
     body_joints: tuple  # per body, a tuple of _Joint
     dof_bodyid: np.ndarray
+    dof_rotational: np.ndarray  # (nv,) 1 for hinge, ball and free-rotation dofs, 0 for translations
     site_bodyid: np.ndarray
     site_pos: np.ndarray
     site_mat: np.ndarray
@@ -465,6 +466,15 @@ class RigidBackend:
             body_iquat_mat=_np_quat_to_mat(m.body_iquat),
             body_joints=tuple(body_joints),
             dof_bodyid=dof_body,
+            dof_rotational=np.array(
+                [
+                    0.0
+                    if m.jnt_type[m.dof_jntid[d]] == _SLIDE
+                    or (m.jnt_type[m.dof_jntid[d]] == _FREE and d - m.jnt_dofadr[m.dof_jntid[d]] < 3)
+                    else 1.0
+                    for d in range(nv)
+                ]
+            ),
             site_bodyid=np.array(m.site_bodyid, dtype=np.int64),
             site_pos=np.array(m.site_pos, dtype=np.float64),
             site_mat=_np_quat_to_mat(m.site_quat).reshape(m.nsite, 3, 3),
@@ -554,27 +564,53 @@ class RigidBackend:
     def _frames(self, qpos) -> _Frames:
         """Forward kinematics (MuJoCo's `mj_kinematics`, with rotation matrices where MuJoCo
         composes quaternions: the same poses to rounding, in fewer operations) and the motion
-        axes (`mj_comPos`)."""
+        axes (`mj_comPos`).
+
+        Fewer traced operations compile faster (the solver holds several copies of the
+        dynamics): the hinges' local rotations are built at once, a body with a single hinge
+        gets its origin, joint axis and anchor from one product of the parent's rotation with
+        a constant 3×3 block, and the motion axes are assembled at once after the loop.
+        """
         dtype = qpos.dtype
         c = functools.partial(jnp.asarray, dtype=dtype)
+        hinges = [j for joints in self.body_joints for j in joints if j.type == _HINGE]
+        hinge_index = {id(j): i for i, j in enumerate(hinges)}
+        if hinges:
+            angle = qpos[np.array([j.qposadr for j in hinges])] - c(np.array([j.qpos0 for j in hinges]))
+            k = np.stack([_np_skew(j.axis) for j in hinges])
+            local_hinge = c(np.eye(3)) + jnp.sin(angle)[:, None, None] * c(k) + (1.0 - jnp.cos(angle))[
+                :, None, None
+            ] * c(k @ k)
         xpos = [c(np.zeros(3))]
         xmat = [c(np.eye(3))]
-        axes = []  # (joint, body, anchor, axis)
+        axes, anchors = [], []  # per dof, in dof order (MuJoCo's dofs follow the joints)
         for b in range(1, self.nbody):
             joints = self.body_joints[b]
+            pid = self.body_parentid[b]
             if len(joints) == 1 and joints[0].type == _FREE:
                 a = joints[0].qposadr
                 p = qpos[a : a + 3]
                 rot = _quat_to_mat(_normalize(qpos[a + 3 : a + 7]))
-                axes.append((joints[0], b, p, None))
+                axes += [c(np.eye(3)), rot.T]
+                anchors += [jnp.broadcast_to(p, (3, 3))] * 2
+            elif len(joints) == 1 and joints[0].type == _HINGE and pid:
+                jnt = joints[0]
+                body_mat = self.body_mat[b]
+                block = np.stack([self.body_pos[b], body_mat @ jnt.axis, body_mat @ jnt.pos], axis=1)
+                moved = xmat[pid] @ c(block)
+                anchor = xpos[pid] + moved[:, 0] + moved[:, 2]
+                rot = xmat[pid] @ (c(body_mat) @ local_hinge[hinge_index[id(jnt)]])
+                p = anchor - rot @ c(jnt.pos) if np.any(jnt.pos != 0) else anchor
+                axes.append(moved[:, 1][None])
+                anchors.append(anchor[None])
             else:
-                pid = self.body_parentid[b]
                 if pid:
                     p = xpos[pid] + xmat[pid] @ c(self.body_pos[b])
                     rot = xmat[pid] @ c(self.body_mat[b])
                 else:
                     p = c(self.body_pos[b])
                     rot = c(self.body_mat[b])
+                ball = None
                 for jnt in joints:
                     offset = bool(np.any(jnt.pos != 0))
                     axis = rot @ c(jnt.axis)
@@ -586,30 +622,28 @@ class RigidBackend:
                         if jnt.type == _BALL:
                             local = _quat_to_mat(_normalize(qpos[a : a + 4]))
                         else:
-                            angle = qpos[a] - jnt.qpos0
-                            k = _np_skew(jnt.axis)
-                            local = c(np.eye(3)) + jnp.sin(angle) * c(k) + (1.0 - jnp.cos(angle)) * c(k @ k)
+                            local = local_hinge[hinge_index[id(jnt)]]
                         rot = rot @ local
                         p = anchor - rot @ c(jnt.pos) if offset else p
-                    axes.append((jnt, b, anchor, axis))
+                    if jnt.type == _BALL:
+                        ball = len(axes)
+                        axes.append(None)  # the body's final axes, filled in below
+                        anchors.append(jnp.broadcast_to(anchor, (3, 3)))
+                    else:
+                        axes.append(axis[None])
+                        anchors.append(anchor[None])
+                if ball is not None:
+                    axes[ball] = rot.T  # rows: the body axes in world coordinates
             xpos.append(p)
             xmat.append(rot)
         xpos = jnp.stack(xpos)
         xmat = jnp.stack(xmat)
-        rows = []
-        zero3 = c(np.zeros(3))
-        eye = c(np.eye(3))
-        for jnt, b, anchor, axis in axes:
-            if jnt.type == _HINGE:
-                rows.append(jnp.concatenate([axis, jnp.cross(anchor, axis)])[None])
-            elif jnt.type == _SLIDE:
-                rows.append(jnp.concatenate([zero3, axis])[None])
-            else:
-                if jnt.type == _FREE:
-                    rows.append(jnp.concatenate([jnp.zeros((3, 3), dtype), eye], axis=1))
-                frame = xmat[b].T  # rows: the body axes in world coordinates
-                rows.append(jnp.concatenate([frame, jnp.cross(anchor[None, :], frame)], axis=1))
-        cdof = jnp.concatenate(rows, axis=0) if rows else jnp.zeros((0, 6), dtype)
+        if not axes:
+            return _Frames(xpos, xmat, jnp.zeros((0, 6), dtype))
+        axis = jnp.concatenate(axes)
+        anchor = jnp.concatenate(anchors)
+        rotational = c(self.dof_rotational[:, None])
+        cdof = jnp.concatenate([axis * rotational, jnp.cross(anchor, axis) * rotational + axis * (1 - rotational)], 1)
         return _Frames(xpos, xmat, cdof)
 
     def kinematics(self, params: RigidParams, qpos) -> Kinematics:
