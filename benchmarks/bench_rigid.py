@@ -10,8 +10,11 @@ no armature, damping or joint limits). Timed, 100 stages vmapped, on this machin
   - ``jacfwd_autodiff``: JAX differentiates the whole `qacc` (kinematics, CRBA, Cholesky, solve);
   - ``jacfwd_rnea_autodiff``: a `custom_jvp` that differentiates only the RNEA residual at the
     solved qacc, by forward-mode autodiff of the kinematics and the sweeps, and reuses M's factor;
-  - ``jacfwd_analytical``: the module's rule (the same residual, with the motion axes' and the
-    inertias' tangents written analytically: no derivative of the kinematics);
+  - ``jacfwd_vector_rule``: `RigidBackend.qacc_vector_rule`, the same residual with the motion
+    axes' and the inertias' tangents written analytically (no derivative of the kinematics),
+    one residual tangent per direction;
+  - ``jacfwd_analytical``: `RigidBackend.qacc` (the default rule: the 2 nv + nu Jacobian columns
+    formed once per stage, unbatched, then applied to the directions);
   - ``qacc_derivatives``: the module's explicit Jacobians (2 nv residual columns, ∂force/∂ctrl,
     one solve), equal to the others here because the Panda has hinges only;
 - ``pinocchio``: `pinocchio.computeABADerivatives` in a Python loop over the 100 stages.
@@ -203,6 +206,7 @@ def main():
     variants = {
         "jacfwd_autodiff": backend.qacc_autodiff,
         "jacfwd_rnea_autodiff": rnea_autodiff_qacc(backend),
+        "jacfwd_vector_rule": backend.qacc_vector_rule,
         "jacfwd_analytical": backend.qacc,
     }
     jacobians = {k: jax.vmap(jax.jacfwd(f, argnums=argnums), in_axes=(None, 0, 0, 0)) for k, f in variants.items()}

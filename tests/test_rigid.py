@@ -125,6 +125,7 @@ def programs(hand):
         "jacfwd": jax.jit(jax.jacfwd(backend.qacc, argnums=argnums)),
         "jacrev": jax.jit(jax.jacrev(backend.qacc, argnums=argnums)),
         "jacfwd_autodiff": jax.jit(jax.jacfwd(backend.qacc_autodiff, argnums=argnums)),
+        "jacfwd_vector_rule": jax.jit(jax.jacfwd(backend.qacc_vector_rule, argnums=argnums)),
         "derivatives": jax.jit(backend.qacc_derivatives),
     }
 
@@ -220,15 +221,17 @@ def test_analytical_derivatives(hand, programs, zero_angular_velocity):
     custom = programs["jacfwd"](*args)
     reverse = programs["jacrev"](*args)
     plain = programs["jacfwd_autodiff"](*args)
+    vector = programs["jacfwd_vector_rule"](*args)
     f = programs["qacc"]
     fd = (
         _central_difference(lambda x: f(params, x, qvel, ctrl), qpos),
         _central_difference(lambda x: f(params, qpos, x, ctrl), qvel),
         _central_difference(lambda x: f(params, qpos, qvel, x), ctrl),
     )
-    for c, r, p, n in zip(custom, reverse, plain, fd, strict=True):
+    for c, r, p, n, w in zip(custom, reverse, plain, fd, vector, strict=True):
         scale = np.abs(p).max()
         np.testing.assert_allclose(c, p, rtol=0, atol=1e-11 * scale)
+        np.testing.assert_allclose(w, p, rtol=0, atol=1e-11 * scale)
         np.testing.assert_allclose(r, p, rtol=0, atol=1e-11 * scale)
         np.testing.assert_allclose(c, n, rtol=0, atol=1e-7 * scale)
 
@@ -348,13 +351,15 @@ def test_payload_equals_a_compiled_point_mass(hand):
     qpos, qvel, ctrl = _random_state(m, rng)
     d, mass_ref = _mujoco_forward(judge, qpos, qvel, ctrl)
     np.testing.assert_allclose(backend.mass_matrix(params, qpos), mass_ref, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(backend.qacc(params, qpos, qvel, ctrl), d.qacc, rtol=1e-11, atol=1e-9)
+
+    @jax.jit
+    def loaded(w):
+        return backend.qacc(backend.with_payload(backend.default_params(), body_id, w, pos), qpos, qvel, ctrl)
+
+    np.testing.assert_allclose(loaded(mass), d.qacc, rtol=1e-11, atol=1e-9)
     # differentiable in the payload's mass
-    g = jax.grad(lambda w: backend.qacc(backend.with_payload(backend.default_params(), body_id, w, pos),
-                                        qpos, qvel, ctrl)[7])(mass)
-    fd = (backend.qacc(backend.with_payload(backend.default_params(), body_id, mass + 1e-6, pos), qpos, qvel, ctrl)[7]
-          - backend.qacc(backend.with_payload(backend.default_params(), body_id, mass - 1e-6, pos), qpos, qvel,
-                         ctrl)[7]) / 2e-6
+    g = jax.jit(jax.grad(lambda w: loaded(w)[7]))(mass)
+    fd = (loaded(mass + 1e-6)[7] - loaded(mass - 1e-6)[7]) / 2e-6
     np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8)
 
 

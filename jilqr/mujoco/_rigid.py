@@ -47,6 +47,11 @@ body's displacement, so the kinematics are never differentiated; only the inerti
 parameters' part goes through `jax.jvp` of the inertia assembly. M⁻¹ reuses the primal's
 Cholesky factor. A quaternion's coordinate tangent dq enters as the body-frame tangent
 ``2 vec(conj(q̂) ⊗ dq) / |q|`` (the radial part drops out, because the dynamics normalize q).
+That rule (`qacc_vector_rule`) costs one residual tangent per direction; `qacc`'s default
+rule forms the 2 nv + nu Jacobian columns once per point (unbatched under `jax.jacfwd`, which
+batches only the directions) and applies them: 1.6 against 2.1 ms for `jax.jacfwd` over 100
+Panda stages (benchmarks/bench_rigid.py); the parameters' tangent, when there is one, goes
+through the inertia assembly's `jax.jvp` and one more residual tangent.
 `RigidBackend.qacc_derivatives` returns the same Jacobians explicitly in the tangent space
 (nv position columns: body-frame rotation vectors for quaternions, `mj_integratePos`'s
 convention), from 2 nv residual columns and one solve. `qacc_autodiff` is the same function
@@ -733,6 +738,15 @@ class RigidBackend:
         qd = qvel[:, None]
         moved = dcdof is not None
         vj = cdof * qd
+        if not moved and dqvel is None:  # the inertial parameters' tangent only
+            cvel = anc @ vj
+            cacc = jnp.concatenate([jnp.zeros(3, dtype), -jnp.asarray(self.gravity, dtype)]) + anc @ (
+                cdof * qacc[:, None] + _cross_motion(jnp.asarray(self.before, dtype) @ vj, cdof) * qd
+            )
+            df = jnp.einsum("bij,bj->bi", dinertia6, cacc) + _cross_force(
+                cvel, jnp.einsum("bij,bj->bi", dinertia6, cvel)
+            )
+            return jnp.sum(cdof * (anc.T @ df), axis=-1)
         if moved and dqvel is not None:
             dvj = dcdof * qd + cdof * dqvel[:, None]
         else:
@@ -861,7 +875,14 @@ class RigidBackend:
             constraints or active joint limits. Differentiable (forward and reverse mode)
             through an analytical rule (module docstring).
         """
-        return _qacc(self, *self._inputs(params, qpos, qvel, ctrl, diag))
+        return _qacc_jacobian_rule(self, *self._inputs(params, qpos, qvel, ctrl, diag))
+
+    def qacc_vector_rule(self, params: RigidParams, qpos, qvel, ctrl, diag=None) -> jax.Array:
+        """`qacc` with the other analytical rule: each tangent direction costs one residual
+        tangent (`qacc`'s rule forms the 2 nv + nu Jacobian columns once per point and applies
+        them). Cheaper for a single `jax.jvp`; `qacc`'s is faster under `jax.jacfwd` of a
+        whole stage (1.6 against 2.1 ms for 100 Panda stages, benchmarks/bench_rigid.py)."""
+        return _qacc_vector_rule(self, *self._inputs(params, qpos, qvel, ctrl, diag))
 
     def qacc_derivatives(self, params: RigidParams, qpos, qvel, ctrl, diag=None):
         """qacc and its Jacobians in the tangent space, analytically (module docstring).
@@ -879,7 +900,12 @@ class RigidBackend:
             parameters are held fixed (use `jax.jacfwd` of `qacc` for those).
         """
         params, qpos, qvel, ctrl, diag = self._inputs(params, qpos, qvel, ctrl, diag)
-        frames, inertia6, factor, qacc = self._solve_parts(params, qpos, qvel, ctrl, diag)
+        parts = self._solve_parts(params, qpos, qvel, ctrl, diag)
+        return (parts[-1], *self._jacobians(params, qpos, qvel, ctrl, *parts))
+
+    def _jacobians(self, params, qpos, qvel, ctrl, frames, inertia6, factor, qacc):
+        """(∂qacc/∂δ, ∂qacc/∂qvel, ∂qacc/∂ctrl) at a solved qacc: 2 nv residual columns and
+        one solve with M's factor."""
         dtype = qacc.dtype
         nv = self.nv
         moves = jnp.asarray(self.moves, dtype)
@@ -908,7 +934,7 @@ class RigidBackend:
         dforce_du = jax.jacfwd(lambda u: self._actuator(qpos, qvel, u))(ctrl)  # (nv, nu)
         rhs = jnp.concatenate([-residual.T, dforce_du], axis=1)
         solved = cho_solve((factor, True), rhs)
-        return qacc, solved[:, :nv], solved[:, nv : 2 * nv], solved[:, 2 * nv :]
+        return solved[:, :nv], solved[:, nv : 2 * nv], solved[:, 2 * nv :]
 
     def _spring_matrix(self):
         """(nv, nspring) 0/1: which dof each joint spring acts on."""
@@ -991,12 +1017,13 @@ def _inertia_matrix(principal, offdiag):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _qacc(backend, params, qpos, qvel, ctrl, diag):
+def _qacc_vector_rule(backend, params, qpos, qvel, ctrl, diag):
     return backend._qacc_plain(params, qpos, qvel, ctrl, diag)
 
 
-@_qacc.defjvp
-def _qacc_jvp(backend, primals, tangents):
+@_qacc_vector_rule.defjvp
+def _qacc_vector_rule_jvp(backend, primals, tangents):
+    """One residual tangent per tangent direction (batched by `jax.jacfwd`)."""
     params, qpos, qvel, ctrl, diag = primals
     dparams, dqpos, dqvel, dctrl, ddiag = tangents
     frames, inertia6, factor, qacc = backend._solve_parts(*primals)
@@ -1017,3 +1044,41 @@ def _qacc_jvp(backend, primals, tangents):
     )
     dresidual = drnea + (dparams.dof_armature + ddiag) * qacc - dforce
     return qacc, -cho_solve((factor, True), dresidual)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _qacc_jacobian_rule(backend, params, qpos, qvel, ctrl, diag):
+    return backend._qacc_plain(params, qpos, qvel, ctrl, diag)
+
+
+@functools.partial(_qacc_jacobian_rule.defjvp, symbolic_zeros=True)
+def _qacc_jacobian_rule_jvp(backend, primals, tangents):
+    """The same derivative through the explicit Jacobians: computed once per point from the
+    primals (unbatched under `jax.jacfwd`), then applied to the tangents."""
+    params, qpos, qvel, ctrl, diag = primals
+    dparams, dqpos, dqvel, dctrl, ddiag = tangents
+    parts = backend._solve_parts(*primals)
+    frames, inertia6, factor, qacc = parts
+    jac_q, jac_v, jac_u = backend._jacobians(params, qpos, qvel, ctrl, *parts)
+    zero = jax.custom_derivatives.SymbolicZero
+    dqacc = jnp.zeros_like(qacc)
+    if not isinstance(dqpos, zero):
+        dqacc = dqacc + jac_q @ backend._tangent(qpos, dqpos)
+    if not isinstance(dqvel, zero):
+        dqacc = dqacc + jac_v @ dqvel
+    if not isinstance(dctrl, zero) and backend.nu:
+        dqacc = dqacc + jac_u @ dctrl
+    residual = jnp.zeros_like(qacc)
+    if not isinstance(ddiag, zero):
+        residual = residual + ddiag * qacc
+    leaves = jax.tree_util.tree_leaves(dparams, is_leaf=lambda x: isinstance(x, zero))
+    if not all(isinstance(x, zero) for x in leaves):
+        dparams = jax.tree_util.tree_map(
+            lambda t, p: jnp.zeros_like(p) if isinstance(t, zero) else t, dparams, params,
+            is_leaf=lambda x: isinstance(x, zero),
+        )
+        _, dinertia6 = jax.jvp(lambda p: backend._inertia6(p, frames), (params,), (dparams,))
+        drnea = backend._rnea_tangent(frames.cdof, inertia6, qvel, qacc, None, None, dinertia6, None)
+        _, dpassive = jax.jvp(lambda p: backend._passive(p, qpos, qvel), (params,), (dparams,))
+        residual = residual + drnea + dparams.dof_armature * qacc - dpassive
+    return qacc, dqacc - cho_solve((factor, True), residual)
