@@ -19,9 +19,10 @@ no armature, damping or joint limits). Timed, 100 stages vmapped, on this machin
     one solve), equal to the others here because the Panda has hinges only;
 - ``pinocchio``: `pinocchio.computeABADerivatives` in a Python loop over the 100 stages.
 
-And one Panda reach solved with `jilqr.solve` on the backend (semi-implicit Euler, dt = 0.01,
-N = 100; the issue's costs: hand position 10 per stage (times dt) and 1000 at the end, 0.01 on
-the state's distance to the start, 1e-4 on the torques; gravity-compensating initial torques):
+Then dm_control's humanoid (27 dofs, 17 bodies; `humanoid_rows`), and one Panda reach solved
+with `jilqr.solve` on the backend (semi-implicit Euler, dt = 0.01, N = 100; the issue's
+costs: hand position 10 per stage (times dt) and 1000 at the end, 0.01 on the state's distance
+to the start, 1e-4 on the torques; gravity-compensating initial torques):
 the first call's wall time (trace, compile, solve) and a second call's, with the iterations.
 
 For each: compile seconds (`jax.jit(...).lower(...).compile()`) and the round-robin median of
@@ -178,6 +179,56 @@ def panda_reach(backend, params, dt=0.01, horizon=100):
     }
 
 
+def humanoid_rows(stages=STAGES):
+    """dm_control's humanoid (free base, 21 hinges, 17 bodies; its contacts and limits are not
+    modelled, so the states are random): forward and derivative timings, 100 stages."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("dm_control")
+    if spec is None:
+        return None
+    path = os.path.join(spec.submodule_search_locations[0], "suite", "humanoid.xml")
+    mj_spec = mujoco.MjSpec.from_file(path)
+    mj_spec.option.enableflags = 0
+    m = mj_spec.compile()
+    backend = RigidBackend.from_mjmodel(m)
+    params = backend.default_params()
+    rng = np.random.default_rng(1)
+    qpos = np.tile(m.qpos0, (stages, 1))
+    qpos[:, 3:7] = rng.normal(size=(stages, 4))
+    qpos[:, 7:] += rng.uniform(-0.3, 0.3, (stages, m.nq - 7))
+    qvel = rng.normal(size=(stages, m.nv))
+    ctrl = rng.uniform(-1, 1, (stages, m.nu))
+    judge = m
+    judge.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    d = mujoco.MjData(judge)
+    err = 0.0
+    for k in range(3):
+        d.qpos[:], d.qvel[:], d.ctrl[:] = qpos[k], qvel[k], ctrl[k]
+        mujoco.mj_forward(judge, d)
+        ours = np.asarray(backend.qacc(params, qpos[k], qvel[k], ctrl[k]))
+        err = max(err, float(np.abs(ours - d.qacc).max() / np.abs(d.qacc).max()))
+    args = (params, jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(ctrl))
+    programs = {
+        "forward": jax.vmap(backend.qacc, in_axes=(None, 0, 0, 0)),
+        "jacfwd_analytical": jax.vmap(jax.jacfwd(backend.qacc, argnums=(1, 2, 3)), in_axes=(None, 0, 0, 0)),
+        "qacc_derivatives": jax.vmap(lambda *a: backend.qacc_derivatives(*a)[1:], in_axes=(None, 0, 0, 0)),
+    }
+    compile_s, candidates = {}, {}
+    for name, fn in programs.items():
+        executable, compile_s[name] = compiled(fn, *args)
+        candidates[name] = executable
+    rr = round_robin(candidates, *args, rounds=11, warmup=1)
+    return {
+        "model": {"nq": m.nq, "nv": m.nv, "nu": m.nu, "nbody": m.nbody},
+        "qacc_vs_mujoco_max_relative": err,
+        "rows": {
+            k: {"compile_s": compile_s[k], "run_ms": rr.median[k] * 1e3, "min_ms": rr.min[k] * 1e3}
+            for k in candidates
+        },
+    }
+
+
 def main():
     import pinocchio as pin
 
@@ -259,12 +310,14 @@ def main():
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     result["panda_reach"] = panda_reach(backend, params)
+    result["humanoid"] = humanoid_rows()
     path = write_result("bench_rigid", result)
     print(f"{'':24s} {'compile s':>10s} {'run ms':>9s} {'min ms':>9s} {'b2b ms':>9s}")
     for name, row in rows.items():
         c = "" if row["compile_s"] is None else f"{row['compile_s']:.2f}"
         print(f"{name:24s} {c:>10s} {row['run_ms']:9.3f} {row['min_ms']:9.3f} {row['back_to_back_ms']:9.3f}")
     print("panda reach:", result["panda_reach"])
+    print("humanoid:", result["humanoid"])
     print(f"qacc vs MuJoCo {err_mj:.1e}, pinocchio ABA vs MuJoCo {err_pin:.1e}, Jacobians vs autodiff {agree}")
     print(f"wrote {path}")
 
