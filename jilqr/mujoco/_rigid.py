@@ -342,7 +342,6 @@ class RigidBackend:
     spring_ref: np.ndarray
     damper: bool
     quat_qadr: np.ndarray  # qpos addresses of the quaternions (ball and free joints)
-    quat_dofadr: np.ndarray  # their first rotational dof
     act_dof: np.ndarray  # (nu,) the dof of each actuator's joint
     act_qadr: np.ndarray
     act_gear: np.ndarray
@@ -356,7 +355,7 @@ class RigidBackend:
     actuation: bool
     dof_frc_lo: np.ndarray  # (nv,) joint-level actuator force limits (jnt_actfrcrange)
     dof_frc_hi: np.ndarray
-    defaults: RigidParams  # float64 numpy
+    defaults: tuple  # RigidParams' leaves as float64 numpy arrays, in field order
 
     @classmethod
     def from_mjmodel(cls, m: mujoco.MjModel) -> RigidBackend:
@@ -435,7 +434,6 @@ class RigidBackend:
         ]
         quats = [j for j in range(m.njnt) if int(m.jnt_type[j]) in (_BALL, _FREE)]
         quat_qadr = np.array([m.jnt_qposadr[j] + (3 if m.jnt_type[j] == _FREE else 0) for j in quats], np.int64)
-        quat_dofadr = np.array([m.jnt_dofadr[j] + (3 if m.jnt_type[j] == _FREE else 0) for j in quats], np.int64)
 
         act_jnt = np.array(m.actuator_trnid[:, 0], dtype=np.int64) if nu else np.zeros(0, np.int64)
         clamp = not off(bit.mjDSBL_CLAMPCTRL)
@@ -451,13 +449,9 @@ class RigidBackend:
                 dof_frc_lo[m.jnt_dofadr[j]], dof_frc_hi[m.jnt_dofadr[j]] = m.jnt_actfrcrange[j]
 
         gravity = np.zeros(3) if off(bit.mjDSBL_GRAVITY) else np.array(m.opt.gravity, dtype=np.float64)
-        defaults = RigidParams(
-            body_mass=np.array(m.body_mass, dtype=np.float64),
-            body_inertia=np.array(m.body_inertia, dtype=np.float64),
-            body_ipos=np.array(m.body_ipos, dtype=np.float64),
-            dof_damping=np.array(m.dof_damping, dtype=np.float64),
-            dof_armature=np.array(m.dof_armature, dtype=np.float64),
-            body_inertia_offdiag=np.zeros((nbody, 3)),
+        defaults = tuple(
+            np.array(x, dtype=np.float64)
+            for x in (m.body_mass, m.body_inertia, m.body_ipos, m.dof_damping, m.dof_armature, np.zeros((nbody, 3)))
         )
         return cls(
             nq=m.nq,
@@ -495,7 +489,6 @@ class RigidBackend:
             spring_ref=np.array([m.qpos_spring[m.jnt_qposadr[j]] for j in spring], np.float64),
             damper=not off(bit.mjDSBL_DAMPER),
             quat_qadr=quat_qadr,
-            quat_dofadr=quat_dofadr,
             act_dof=np.array(m.jnt_dofadr[act_jnt], dtype=np.int64),
             act_qadr=np.array(m.jnt_qposadr[act_jnt], dtype=np.int64),
             act_gear=np.array(m.actuator_gear[:, 0], dtype=np.float64),
@@ -586,8 +579,8 @@ class RigidBackend:
             local_hinge = c(np.eye(3)) + jnp.sin(angle)[:, None, None] * c(k) + (1.0 - jnp.cos(angle))[
                 :, None, None
             ] * c(k @ k)
-        xpos = [c(np.zeros(3))]
-        xmat = [c(np.eye(3))]
+        xpos_list = [c(np.zeros(3))]
+        xmat_list = [c(np.eye(3))]
         axes, anchors = [], []  # per dof, in dof order (MuJoCo's dofs follow the joints)
         for b in range(1, self.nbody):
             joints = self.body_joints[b]
@@ -602,16 +595,16 @@ class RigidBackend:
                 jnt = joints[0]
                 body_mat = self.body_mat[b]
                 block = np.stack([self.body_pos[b], body_mat @ jnt.axis, body_mat @ jnt.pos], axis=1)
-                moved = xmat[pid] @ c(block)
-                anchor = xpos[pid] + moved[:, 0] + moved[:, 2]
-                rot = xmat[pid] @ (c(body_mat) @ local_hinge[hinge_index[id(jnt)]])
+                moved = xmat_list[pid] @ c(block)
+                anchor = xpos_list[pid] + moved[:, 0] + moved[:, 2]
+                rot = xmat_list[pid] @ (c(body_mat) @ local_hinge[hinge_index[id(jnt)]])
                 p = anchor - rot @ c(jnt.pos) if np.any(jnt.pos != 0) else anchor
                 axes.append(moved[:, 1][None])
                 anchors.append(anchor[None])
             else:
                 if pid:
-                    p = xpos[pid] + xmat[pid] @ c(self.body_pos[b])
-                    rot = xmat[pid] @ c(self.body_mat[b])
+                    p = xpos_list[pid] + xmat_list[pid] @ c(self.body_pos[b])
+                    rot = xmat_list[pid] @ c(self.body_mat[b])
                 else:
                     p = c(self.body_pos[b])
                     rot = c(self.body_mat[b])
@@ -639,17 +632,17 @@ class RigidBackend:
                         anchors.append(anchor[None])
                 if ball is not None:
                     axes[ball] = rot.T  # rows: the body axes in world coordinates
-            xpos.append(p)
-            xmat.append(rot)
-        xpos = jnp.stack(xpos)
-        xmat = jnp.stack(xmat)
+            xpos_list.append(p)
+            xmat_list.append(rot)
+        body_xpos = jnp.stack(xpos_list)
+        body_xmat = jnp.stack(xmat_list)
         if not axes:
-            return _Frames(xpos, xmat, jnp.zeros((0, 6), dtype))
+            return _Frames(body_xpos, body_xmat, jnp.zeros((0, 6), dtype))
         axis = jnp.concatenate(axes)
         anchor = jnp.concatenate(anchors)
         rotational = c(self.dof_rotational[:, None])
         cdof = jnp.concatenate([axis * rotational, jnp.cross(anchor, axis) * rotational + axis * (1 - rotational)], 1)
-        return _Frames(xpos, xmat, cdof)
+        return _Frames(body_xpos, body_xmat, cdof)
 
     def kinematics(self, params: RigidParams, qpos) -> Kinematics:
         """Body and site poses, equal to MuJoCo's `mj_kinematics`.
