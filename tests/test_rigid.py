@@ -66,14 +66,15 @@ def _asset(package, *parts):
 def _load(name):
     if name == "hand":
         return mujoco.MjModel.from_xml_string(HAND_XML)
-    if name in ("reacher", "inverted_double_pendulum"):
+    if name in ("reacher", "inverted_double_pendulum", "ant"):
         return mujoco.MjModel.from_xml_path(_asset("gymnasium", "envs", "mujoco", "assets", f"{name}.xml"))
     spec = mujoco.MjSpec.from_file(_asset("dm_control", "suite", f"{name}.xml"))
     spec.option.enableflags = 0  # dm_control's <flag energy>: no effect on the dynamics
     return spec.compile()
 
 
-MODELS = ["hand", "reacher", "inverted_double_pendulum", "acrobot", "cartpole"]
+# gymnasium's ant: a free base with 8 hinges; dm_control's humanoid: 27 dofs, 17 bodies
+MODELS = ["hand", "reacher", "inverted_double_pendulum", "ant", "acrobot", "cartpole", "humanoid"]
 
 
 def _random_state(m, rng):
