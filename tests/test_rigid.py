@@ -1,10 +1,13 @@
 """The pure-JAX rigid-body backend (`jilqr.mujoco._rigid`) against MuJoCo C.
 
 Judges: `mujoco.mj_forward` (qacc, with the judge's constraints disabled, so its qacc is the
-smooth one), `mj_kinematics` (body and site poses), `mj_fullM` (the mass matrix), `mj_step`
-with the Euler integrator (the implicit-damping diagonal); central finite differences and
+smooth one), `mj_kinematics` (body and site poses), `mj_fullM` (the mass matrix), `mj_jacSite`
+(site Jacobians), `mj_step` with the Euler integrator (the implicit-damping diagonal),
+`mj_integratePos` (the tangent-space position derivatives); central finite differences and
 `jax.jacfwd` of the same function without its custom rule (the analytical derivatives); a
-MuJoCo model with the payload compiled in (`with_payload`).
+MuJoCo model with the payload compiled in (`with_payload`). Models: a hand-written MJCF with
+every joint kind, gymnasium's reacher, inverted double pendulum and ant, dm_control's acrobot,
+cartpole and humanoid.
 """
 
 import importlib.util
