@@ -240,13 +240,15 @@ def test_analytical_derivatives(hand, programs, zero_angular_velocity):
         np.testing.assert_allclose(c, n, rtol=0, atol=1e-7 * scale)
 
 
-def test_second_derivatives_through_the_rule(hand):
-    """The rule is itself differentiable: its Hessian equals autodiff's of the plain function."""
-    m, backend = hand
+def test_second_derivatives_through_the_rule():
+    """The rule is itself differentiable: its Hessian equals autodiff's of the plain function
+    (on the small hinge-hinge-ball chain of the refusal tests, to keep the compile short)."""
+    m = mujoco.MjModel.from_xml_string(_refusal_xml("", ""))
+    backend = RigidBackend.from_mjmodel(m)
     params = backend.default_params()
-    qpos, qvel, ctrl = _hand_state(m, True)
-    custom = jax.jit(jax.hessian(lambda q: backend.qacc(params, q, qvel, ctrl)[7]))(qpos)
-    plain = jax.jit(jax.hessian(lambda q: backend.qacc_autodiff(params, q, qvel, ctrl)[7]))(qpos)
+    qpos, qvel, ctrl = _random_state(m, np.random.default_rng(7))
+    custom = jax.jit(jax.hessian(lambda q: backend.qacc(params, q, qvel, ctrl)[2]))(qpos)
+    plain = jax.jit(jax.hessian(lambda q: backend.qacc_autodiff(params, q, qvel, ctrl)[2]))(qpos)
     np.testing.assert_allclose(custom, plain, rtol=0, atol=1e-11 * np.abs(plain).max())
 
 
