@@ -10,11 +10,20 @@ no armature, damping or joint limits). Timed, 100 stages vmapped, on this machin
   - ``jacfwd_autodiff``: JAX differentiates the whole `qacc` (kinematics, CRBA, Cholesky, solve);
   - ``jacfwd_rnea_autodiff``: a `custom_jvp` that differentiates only the RNEA residual at the
     solved qacc, by forward-mode autodiff of the kinematics and the sweeps, and reuses M's factor;
-  - ``jacfwd_analytical``: the module's rule (the same residual, with the motion axes' and the
-    inertias' tangents written analytically: no derivative of the kinematics);
+  - ``jacfwd_vector_rule``: `RigidBackend.qacc_vector_rule`, the same residual with the motion
+    axes' and the inertias' tangents written analytically (no derivative of the kinematics),
+    one residual tangent per direction;
+  - ``jacfwd_analytical``: `RigidBackend.qacc` (the default rule: the 2 nv + nu Jacobian columns
+    formed once per stage, unbatched, then applied to the directions);
   - ``qacc_derivatives``: the module's explicit Jacobians (2 nv residual columns, ∂force/∂ctrl,
     one solve), equal to the others here because the Panda has hinges only;
 - ``pinocchio``: `pinocchio.computeABADerivatives` in a Python loop over the 100 stages.
+
+Then dm_control's humanoid (27 dofs, 17 bodies; `humanoid_rows`), and one Panda reach solved
+with `jilqr.solve` on the backend (semi-implicit Euler, dt = 0.01, N = 100; the issue's
+costs: hand position 10 per stage (times dt) and 1000 at the end, 0.01 on the state's distance
+to the start, 1e-4 on the torques; gravity-compensating initial torques):
+the first call's wall time (trace, compile, solve) and a second call's, with the iterations.
 
 For each: compile seconds (`jax.jit(...).lower(...).compile()`) and the round-robin median of
 the run. The results go to benchmarks/results/bench_rigid.json.
@@ -123,6 +132,103 @@ def rnea_autodiff_qacc(backend):
     return lambda params, qpos, qvel, ctrl: qacc(params, qpos, qvel, ctrl, jnp.zeros_like(qvel))
 
 
+def panda_reach(backend, params, dt=0.01, horizon=100):
+    """The first and second `jilqr.solve` of a Panda reach on the rigid backend."""
+    import jilqr
+
+    nq, nv = backend.nq, backend.nv
+    q0 = jnp.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    x0 = jnp.concatenate([q0, jnp.zeros(nv)])
+    target = jnp.array([0.4, 0.3, 0.4])
+
+    def hand(x, p):
+        return backend.kinematics(p, x[:nq]).site_xpos[0]
+
+    def dynamics(x, u, p):
+        q, v = x[:nq], x[nq:]
+        v_next = v + dt * backend.qacc(p, q, v, u)
+        return jnp.concatenate([q + dt * v_next, v_next])
+
+    def running_cost(x, u, p):
+        e = hand(x, p) - target
+        return dt * (5.0 * e @ e + 0.005 * (x - x0) @ (x - x0) + 5e-5 * u @ u)
+
+    def final_cost(x, p):
+        e = hand(x, p) - target
+        return 500.0 * e @ e + 0.005 * (x - x0) @ (x - x0)
+
+    problem = jilqr.Problem(dynamics, running_cost, final_cost)
+    gravity = backend.rnea(params, q0, jnp.zeros(nv), jnp.zeros(nv))
+    U0 = jnp.tile(gravity, (horizon, 1))
+    solve = jax.jit(lambda x0, U0, p: jilqr.solve(problem, x0, U0, p))
+    t = time.perf_counter()
+    sol = jax.block_until_ready(solve(x0, U0, params))
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    sol = jax.block_until_ready(solve(x0, U0, params))
+    second = time.perf_counter() - t
+    iterations = int(sol.iterations)
+    return {
+        "first_call_s": first,
+        "solve_s": second,
+        "iterations": iterations,
+        "per_iteration_ms": second / max(iterations, 1) * 1e3,
+        "cost": float(sol.cost),
+        "status": sol.status_name,
+        "hand_error_m": float(jnp.linalg.norm(hand(sol.X[-1], params) - target)),
+    }
+
+
+def humanoid_rows(stages=STAGES):
+    """dm_control's humanoid (free base, 21 hinges, 17 bodies; its contacts and limits are not
+    modelled, so the states are random): forward and derivative timings, 100 stages."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("dm_control")
+    if spec is None:
+        return None
+    path = os.path.join(spec.submodule_search_locations[0], "suite", "humanoid.xml")
+    mj_spec = mujoco.MjSpec.from_file(path)
+    mj_spec.option.enableflags = 0
+    m = mj_spec.compile()
+    backend = RigidBackend.from_mjmodel(m)
+    params = backend.default_params()
+    rng = np.random.default_rng(1)
+    qpos = np.tile(m.qpos0, (stages, 1))
+    qpos[:, 3:7] = rng.normal(size=(stages, 4))
+    qpos[:, 7:] += rng.uniform(-0.3, 0.3, (stages, m.nq - 7))
+    qvel = rng.normal(size=(stages, m.nv))
+    ctrl = rng.uniform(-1, 1, (stages, m.nu))
+    judge = m
+    judge.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    d = mujoco.MjData(judge)
+    err = 0.0
+    for k in range(3):
+        d.qpos[:], d.qvel[:], d.ctrl[:] = qpos[k], qvel[k], ctrl[k]
+        mujoco.mj_forward(judge, d)
+        ours = np.asarray(backend.qacc(params, qpos[k], qvel[k], ctrl[k]))
+        err = max(err, float(np.abs(ours - d.qacc).max() / np.abs(d.qacc).max()))
+    args = (params, jnp.asarray(qpos), jnp.asarray(qvel), jnp.asarray(ctrl))
+    programs = {
+        "forward": jax.vmap(backend.qacc, in_axes=(None, 0, 0, 0)),
+        "jacfwd_analytical": jax.vmap(jax.jacfwd(backend.qacc, argnums=(1, 2, 3)), in_axes=(None, 0, 0, 0)),
+        "qacc_derivatives": jax.vmap(lambda *a: backend.qacc_derivatives(*a)[1:], in_axes=(None, 0, 0, 0)),
+    }
+    compile_s, candidates = {}, {}
+    for name, fn in programs.items():
+        executable, compile_s[name] = compiled(fn, *args)
+        candidates[name] = executable
+    rr = round_robin(candidates, *args, rounds=11, warmup=1)
+    return {
+        "model": {"nq": m.nq, "nv": m.nv, "nu": m.nu, "nbody": m.nbody},
+        "qacc_vs_mujoco_max_relative": err,
+        "rows": {
+            k: {"compile_s": compile_s[k], "run_ms": rr.median[k] * 1e3, "min_ms": rr.min[k] * 1e3}
+            for k in candidates
+        },
+    }
+
+
 def main():
     import pinocchio as pin
 
@@ -151,6 +257,7 @@ def main():
     variants = {
         "jacfwd_autodiff": backend.qacc_autodiff,
         "jacfwd_rnea_autodiff": rnea_autodiff_qacc(backend),
+        "jacfwd_vector_rule": backend.qacc_vector_rule,
         "jacfwd_analytical": backend.qacc,
     }
     jacobians = {k: jax.vmap(jax.jacfwd(f, argnums=argnums), in_axes=(None, 0, 0, 0)) for k, f in variants.items()}
@@ -202,11 +309,15 @@ def main():
         "pinocchio": pin.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
+    result["panda_reach"] = panda_reach(backend, params)
+    result["humanoid"] = humanoid_rows()
     path = write_result("bench_rigid", result)
     print(f"{'':24s} {'compile s':>10s} {'run ms':>9s} {'min ms':>9s} {'b2b ms':>9s}")
     for name, row in rows.items():
         c = "" if row["compile_s"] is None else f"{row['compile_s']:.2f}"
         print(f"{name:24s} {c:>10s} {row['run_ms']:9.3f} {row['min_ms']:9.3f} {row['back_to_back_ms']:9.3f}")
+    print("panda reach:", result["panda_reach"])
+    print("humanoid:", result["humanoid"])
     print(f"qacc vs MuJoCo {err_mj:.1e}, pinocchio ABA vs MuJoCo {err_pin:.1e}, Jacobians vs autodiff {agree}")
     print(f"wrote {path}")
 

@@ -1,10 +1,13 @@
 """The pure-JAX rigid-body backend (`jilqr.mujoco._rigid`) against MuJoCo C.
 
 Judges: `mujoco.mj_forward` (qacc, with the judge's constraints disabled, so its qacc is the
-smooth one), `mj_kinematics` (body and site poses), `mj_fullM` (the mass matrix), `mj_step`
-with the Euler integrator (the implicit-damping diagonal); central finite differences and
+smooth one), `mj_kinematics` (body and site poses), `mj_fullM` (the mass matrix), `mj_jacSite`
+(site Jacobians), `mj_step` with the Euler integrator (the implicit-damping diagonal),
+`mj_integratePos` (the tangent-space position derivatives); central finite differences and
 `jax.jacfwd` of the same function without its custom rule (the analytical derivatives); a
-MuJoCo model with the payload compiled in (`with_payload`).
+MuJoCo model with the payload compiled in (`with_payload`). Models: a hand-written MJCF with
+every joint kind, gymnasium's reacher, inverted double pendulum and ant, dm_control's acrobot,
+cartpole and humanoid.
 """
 
 import importlib.util
@@ -41,7 +44,7 @@ HAND_XML = """
       <geom type="capsule" fromto="0 0 0 0 0 -0.5" size="0.04" mass="1"/>
       <body name="two" pos="0 0 -0.5" euler="5 10 0">
         <joint name="s1" type="slide" axis="1 0 0.3" damping="0.5" stiffness="2" springref="-0.1" ref="0.05"/>
-        <joint name="h2" type="hinge" axis="1 0 0" pos="0 0.05 0" armature="0.02"/>
+        <joint name="h2" type="hinge" axis="1 0 0" pos="0 0.05 0" armature="0.02" actuatorfrcrange="-2 2"/>
         <geom type="ellipsoid" size=".1 .05 .08" pos="0.02 0.03 -0.1" mass="0.5"/>
         <site name="tip" pos="0 0 -0.2"/>
       </body>
@@ -66,14 +69,15 @@ def _asset(package, *parts):
 def _load(name):
     if name == "hand":
         return mujoco.MjModel.from_xml_string(HAND_XML)
-    if name in ("reacher", "inverted_double_pendulum"):
+    if name in ("reacher", "inverted_double_pendulum", "ant"):
         return mujoco.MjModel.from_xml_path(_asset("gymnasium", "envs", "mujoco", "assets", f"{name}.xml"))
     spec = mujoco.MjSpec.from_file(_asset("dm_control", "suite", f"{name}.xml"))
     spec.option.enableflags = 0  # dm_control's <flag energy>: no effect on the dynamics
     return spec.compile()
 
 
-MODELS = ["hand", "reacher", "inverted_double_pendulum", "acrobot", "cartpole"]
+# gymnasium's ant: a free base with 8 hinges; dm_control's humanoid: 27 dofs, 17 bodies
+MODELS = ["hand", "reacher", "inverted_double_pendulum", "ant", "acrobot", "cartpole", "humanoid"]
 
 
 def _random_state(m, rng):
@@ -125,6 +129,7 @@ def programs(hand):
         "jacfwd": jax.jit(jax.jacfwd(backend.qacc, argnums=argnums)),
         "jacrev": jax.jit(jax.jacrev(backend.qacc, argnums=argnums)),
         "jacfwd_autodiff": jax.jit(jax.jacfwd(backend.qacc_autodiff, argnums=argnums)),
+        "jacfwd_vector_rule": jax.jit(jax.jacfwd(backend.qacc_vector_rule, argnums=argnums)),
         "derivatives": jax.jit(backend.qacc_derivatives),
     }
 
@@ -137,6 +142,7 @@ def test_dynamics_and_kinematics_equal_mujoco(name):
     qacc = jax.jit(backend.qacc)
     mass = jax.jit(backend.mass_matrix)
     kin = jax.jit(backend.kinematics)
+    jacobians = jax.jit(backend.site_jacobians)
     rng = np.random.default_rng(0)
     for _ in range(3):
         qpos, qvel, ctrl = _random_state(m, rng)
@@ -147,6 +153,12 @@ def test_dynamics_and_kinematics_equal_mujoco(name):
         np.testing.assert_allclose(k.site_xpos, d.site_xpos, rtol=0, atol=1e-12)
         np.testing.assert_allclose(k.site_xmat, d.site_xmat.reshape(-1, 3, 3), rtol=0, atol=1e-12)
         np.testing.assert_allclose(mass(params, qpos), mass_ref, rtol=0, atol=1e-12)
+        jacp, jacr = jacobians(params, qpos)
+        for i in range(m.nsite):
+            ref_p, ref_r = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jacSite(m, d, ref_p, ref_r, i)
+            np.testing.assert_allclose(jacp[i], ref_p, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(jacr[i], ref_r, rtol=0, atol=1e-12)
         np.testing.assert_allclose(qacc(params, qpos, qvel, ctrl), d.qacc, rtol=1e-12, atol=1e-10)
 
 
@@ -213,17 +225,31 @@ def test_analytical_derivatives(hand, programs, zero_angular_velocity):
     custom = programs["jacfwd"](*args)
     reverse = programs["jacrev"](*args)
     plain = programs["jacfwd_autodiff"](*args)
+    vector = programs["jacfwd_vector_rule"](*args)
     f = programs["qacc"]
     fd = (
         _central_difference(lambda x: f(params, x, qvel, ctrl), qpos),
         _central_difference(lambda x: f(params, qpos, x, ctrl), qvel),
         _central_difference(lambda x: f(params, qpos, qvel, x), ctrl),
     )
-    for c, r, p, n in zip(custom, reverse, plain, fd, strict=True):
+    for c, r, p, n, w in zip(custom, reverse, plain, fd, vector, strict=True):
         scale = np.abs(p).max()
         np.testing.assert_allclose(c, p, rtol=0, atol=1e-11 * scale)
+        np.testing.assert_allclose(w, p, rtol=0, atol=1e-11 * scale)
         np.testing.assert_allclose(r, p, rtol=0, atol=1e-11 * scale)
         np.testing.assert_allclose(c, n, rtol=0, atol=1e-7 * scale)
+
+
+def test_second_derivatives_through_the_rule():
+    """The rule is itself differentiable: its Hessian equals autodiff's of the plain function
+    (on the small hinge-hinge-ball chain of the refusal tests, to keep the compile short)."""
+    m = mujoco.MjModel.from_xml_string(_refusal_xml("", ""))
+    backend = RigidBackend.from_mjmodel(m)
+    params = backend.default_params()
+    qpos, qvel, ctrl = _random_state(m, np.random.default_rng(7))
+    custom = jax.jit(jax.hessian(lambda q: backend.qacc(params, q, qvel, ctrl)[2]))(qpos)
+    plain = jax.jit(jax.hessian(lambda q: backend.qacc_autodiff(params, q, qvel, ctrl)[2]))(qpos)
+    np.testing.assert_allclose(custom, plain, rtol=0, atol=1e-11 * np.abs(plain).max())
 
 
 def test_quaternion_tangent_is_the_body_frame_rotation(hand):
@@ -331,13 +357,15 @@ def test_payload_equals_a_compiled_point_mass(hand):
     qpos, qvel, ctrl = _random_state(m, rng)
     d, mass_ref = _mujoco_forward(judge, qpos, qvel, ctrl)
     np.testing.assert_allclose(backend.mass_matrix(params, qpos), mass_ref, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(backend.qacc(params, qpos, qvel, ctrl), d.qacc, rtol=1e-11, atol=1e-9)
+
+    @jax.jit
+    def loaded(w):
+        return backend.qacc(backend.with_payload(backend.default_params(), body_id, w, pos), qpos, qvel, ctrl)
+
+    np.testing.assert_allclose(loaded(mass), d.qacc, rtol=1e-11, atol=1e-9)
     # differentiable in the payload's mass
-    g = jax.grad(lambda w: backend.qacc(backend.with_payload(backend.default_params(), body_id, w, pos),
-                                        qpos, qvel, ctrl)[7])(mass)
-    fd = (backend.qacc(backend.with_payload(backend.default_params(), body_id, mass + 1e-6, pos), qpos, qvel, ctrl)[7]
-          - backend.qacc(backend.with_payload(backend.default_params(), body_id, mass - 1e-6, pos), qpos, qvel,
-                         ctrl)[7]) / 2e-6
+    g = jax.jit(jax.grad(lambda w: loaded(w)[7]))(mass)
+    fd = (loaded(mass + 1e-6)[7] - loaded(mass - 1e-6)[7]) / 2e-6
     np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8)
 
 
@@ -461,3 +489,26 @@ def test_interface(hand):
     with pytest.raises(ValueError, match=r"qvel: expected shape \(12,\)"):
         backend.qacc(params, qpos, qvel[:3], ctrl)
     assert hash(backend) != hash(RigidBackend.from_mjmodel(m))  # hashed by identity
+
+
+def test_float32_without_x64_in_a_fresh_process():
+    """With JAX's default float32 (x64 off), the parameters, qacc, its jacfwd and the explicit
+    derivatives are all float32 and finite."""
+    import subprocess
+    import sys
+
+    code = f"""
+import jax, mujoco, numpy as np
+from jilqr.mujoco._rigid import RigidBackend
+m = mujoco.MjModel.from_xml_string({HAND_XML!r})
+be = RigidBackend.from_mjmodel(m)
+p = be.default_params()
+q, v, u = m.qpos0, np.ones(m.nv), np.full(m.nu, 0.1)
+out = [p.body_mass, jax.jit(be.qacc)(p, q, v, u), jax.jit(jax.jacfwd(be.qacc, argnums=1))(p, q, v, u),
+       *jax.jit(be.qacc_derivatives)(p, q, v, u)]
+assert all(x.dtype == np.float32 and np.isfinite(x).all() for x in out), [x.dtype for x in out]
+print("ok")
+"""
+    env = {**os.environ, "JAX_ENABLE_X64": "0"}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]

@@ -47,6 +47,11 @@ body's displacement, so the kinematics are never differentiated; only the inerti
 parameters' part goes through `jax.jvp` of the inertia assembly. M⁻¹ reuses the primal's
 Cholesky factor. A quaternion's coordinate tangent dq enters as the body-frame tangent
 ``2 vec(conj(q̂) ⊗ dq) / |q|`` (the radial part drops out, because the dynamics normalize q).
+That rule (`qacc_vector_rule`) costs one residual tangent per direction; `qacc`'s default
+rule forms the 2 nv + nu Jacobian columns once per point (unbatched under `jax.jacfwd`, which
+batches only the directions) and applies them: 1.6 against 2.1 ms for `jax.jacfwd` over 100
+Panda stages (benchmarks/bench_rigid.py); the parameters' tangent, when there is one, goes
+through the inertia assembly's `jax.jvp` and one more residual tangent.
 `RigidBackend.qacc_derivatives` returns the same Jacobians explicitly in the tangent space
 (nv position columns: body-frame rotation vectors for quaternions, `mj_integratePos`'s
 convention), from 2 nv residual columns and one solve. `qacc_autodiff` is the same function
@@ -331,6 +336,7 @@ class RigidBackend:
     body_iquat_mat: np.ndarray  # (nbody, 3, 3) rotation of the principal-axes frame in the body frame
     body_joints: tuple  # per body, a tuple of _Joint
     dof_bodyid: np.ndarray
+    dof_rotational: np.ndarray  # (nv,) 1 for hinge, ball and free-rotation dofs, 0 for translations
     site_bodyid: np.ndarray
     site_pos: np.ndarray
     site_mat: np.ndarray
@@ -346,7 +352,6 @@ class RigidBackend:
     spring_ref: np.ndarray
     damper: bool
     quat_qadr: np.ndarray  # qpos addresses of the quaternions (ball and free joints)
-    quat_dofadr: np.ndarray  # their first rotational dof
     act_dof: np.ndarray  # (nu,) the dof of each actuator's joint
     act_qadr: np.ndarray
     act_gear: np.ndarray
@@ -360,7 +365,7 @@ class RigidBackend:
     actuation: bool
     dof_frc_lo: np.ndarray  # (nv,) joint-level actuator force limits (jnt_actfrcrange)
     dof_frc_hi: np.ndarray
-    defaults: RigidParams  # float64 numpy
+    defaults: tuple  # RigidParams' leaves as float64 numpy arrays, in field order
 
     @classmethod
     def from_mjmodel(cls, m: mujoco.MjModel) -> RigidBackend:
@@ -439,7 +444,6 @@ class RigidBackend:
         ]
         quats = [j for j in range(m.njnt) if int(m.jnt_type[j]) in (_BALL, _FREE)]
         quat_qadr = np.array([m.jnt_qposadr[j] + (3 if m.jnt_type[j] == _FREE else 0) for j in quats], np.int64)
-        quat_dofadr = np.array([m.jnt_dofadr[j] + (3 if m.jnt_type[j] == _FREE else 0) for j in quats], np.int64)
 
         act_jnt = np.array(m.actuator_trnid[:, 0], dtype=np.int64) if nu else np.zeros(0, np.int64)
         clamp = not off(bit.mjDSBL_CLAMPCTRL)
@@ -455,13 +459,9 @@ class RigidBackend:
                 dof_frc_lo[m.jnt_dofadr[j]], dof_frc_hi[m.jnt_dofadr[j]] = m.jnt_actfrcrange[j]
 
         gravity = np.zeros(3) if off(bit.mjDSBL_GRAVITY) else np.array(m.opt.gravity, dtype=np.float64)
-        defaults = RigidParams(
-            body_mass=np.array(m.body_mass, dtype=np.float64),
-            body_inertia=np.array(m.body_inertia, dtype=np.float64),
-            body_ipos=np.array(m.body_ipos, dtype=np.float64),
-            dof_damping=np.array(m.dof_damping, dtype=np.float64),
-            dof_armature=np.array(m.dof_armature, dtype=np.float64),
-            body_inertia_offdiag=np.zeros((nbody, 3)),
+        defaults = tuple(
+            np.array(x, dtype=np.float64)
+            for x in (m.body_mass, m.body_inertia, m.body_ipos, m.dof_damping, m.dof_armature, np.zeros((nbody, 3)))
         )
         return cls(
             nq=m.nq,
@@ -475,6 +475,15 @@ class RigidBackend:
             body_iquat_mat=_np_quat_to_mat(m.body_iquat),
             body_joints=tuple(body_joints),
             dof_bodyid=dof_body,
+            dof_rotational=np.array(
+                [
+                    0.0
+                    if m.jnt_type[m.dof_jntid[d]] == _SLIDE
+                    or (m.jnt_type[m.dof_jntid[d]] == _FREE and d - m.jnt_dofadr[m.dof_jntid[d]] < 3)
+                    else 1.0
+                    for d in range(nv)
+                ]
+            ),
             site_bodyid=np.array(m.site_bodyid, dtype=np.int64),
             site_pos=np.array(m.site_pos, dtype=np.float64),
             site_mat=_np_quat_to_mat(m.site_quat).reshape(m.nsite, 3, 3),
@@ -490,7 +499,6 @@ class RigidBackend:
             spring_ref=np.array([m.qpos_spring[m.jnt_qposadr[j]] for j in spring], np.float64),
             damper=not off(bit.mjDSBL_DAMPER),
             quat_qadr=quat_qadr,
-            quat_dofadr=quat_dofadr,
             act_dof=np.array(m.jnt_dofadr[act_jnt], dtype=np.int64),
             act_qadr=np.array(m.jnt_qposadr[act_jnt], dtype=np.int64),
             act_gear=np.array(m.actuator_gear[:, 0], dtype=np.float64),
@@ -564,27 +572,53 @@ class RigidBackend:
     def _frames(self, qpos) -> _Frames:
         """Forward kinematics (MuJoCo's `mj_kinematics`, with rotation matrices where MuJoCo
         composes quaternions: the same poses to rounding, in fewer operations) and the motion
-        axes (`mj_comPos`)."""
+        axes (`mj_comPos`).
+
+        Fewer traced operations compile faster (the solver holds several copies of the
+        dynamics): the hinges' local rotations are built at once, a body with a single hinge
+        gets its origin, joint axis and anchor from one product of the parent's rotation with
+        a constant 3×3 block, and the motion axes are assembled at once after the loop.
+        """
         dtype = qpos.dtype
         c = functools.partial(jnp.asarray, dtype=dtype)
-        xpos = [c(np.zeros(3))]
-        xmat = [c(np.eye(3))]
-        axes = []  # (joint, body, anchor, axis)
+        hinges = [j for joints in self.body_joints for j in joints if j.type == _HINGE]
+        hinge_index = {id(j): i for i, j in enumerate(hinges)}
+        if hinges:
+            angle = qpos[np.array([j.qposadr for j in hinges])] - c(np.array([j.qpos0 for j in hinges]))
+            k = np.stack([_np_skew(j.axis) for j in hinges])
+            local_hinge = c(np.eye(3)) + jnp.sin(angle)[:, None, None] * c(k) + (1.0 - jnp.cos(angle))[
+                :, None, None
+            ] * c(k @ k)
+        xpos_list = [c(np.zeros(3))]
+        xmat_list = [c(np.eye(3))]
+        axes, anchors = [], []  # per dof, in dof order (MuJoCo's dofs follow the joints)
         for b in range(1, self.nbody):
             joints = self.body_joints[b]
+            pid = self.body_parentid[b]
             if len(joints) == 1 and joints[0].type == _FREE:
                 a = joints[0].qposadr
                 p = qpos[a : a + 3]
                 rot = _quat_to_mat(_normalize(qpos[a + 3 : a + 7]))
-                axes.append((joints[0], b, p, None))
+                axes += [c(np.eye(3)), rot.T]
+                anchors += [jnp.broadcast_to(p, (3, 3))] * 2
+            elif len(joints) == 1 and joints[0].type == _HINGE and pid:
+                jnt = joints[0]
+                body_mat = self.body_mat[b]
+                block = np.stack([self.body_pos[b], body_mat @ jnt.axis, body_mat @ jnt.pos], axis=1)
+                moved = xmat_list[pid] @ c(block)
+                anchor = xpos_list[pid] + moved[:, 0] + moved[:, 2]
+                rot = xmat_list[pid] @ (c(body_mat) @ local_hinge[hinge_index[id(jnt)]])
+                p = anchor - rot @ c(jnt.pos) if np.any(jnt.pos != 0) else anchor
+                axes.append(moved[:, 1][None])
+                anchors.append(anchor[None])
             else:
-                pid = self.body_parentid[b]
                 if pid:
-                    p = xpos[pid] + xmat[pid] @ c(self.body_pos[b])
-                    rot = xmat[pid] @ c(self.body_mat[b])
+                    p = xpos_list[pid] + xmat_list[pid] @ c(self.body_pos[b])
+                    rot = xmat_list[pid] @ c(self.body_mat[b])
                 else:
                     p = c(self.body_pos[b])
                     rot = c(self.body_mat[b])
+                ball = None
                 for jnt in joints:
                     offset = bool(np.any(jnt.pos != 0))
                     axis = rot @ c(jnt.axis)
@@ -596,31 +630,29 @@ class RigidBackend:
                         if jnt.type == _BALL:
                             local = _quat_to_mat(_normalize(qpos[a : a + 4]))
                         else:
-                            angle = qpos[a] - jnt.qpos0
-                            k = _np_skew(jnt.axis)
-                            local = c(np.eye(3)) + jnp.sin(angle) * c(k) + (1.0 - jnp.cos(angle)) * c(k @ k)
+                            local = local_hinge[hinge_index[id(jnt)]]
                         rot = rot @ local
                         p = anchor - rot @ c(jnt.pos) if offset else p
-                    axes.append((jnt, b, anchor, axis))
-            xpos.append(p)
-            xmat.append(rot)
-        xpos = jnp.stack(xpos)
-        xmat = jnp.stack(xmat)
-        rows = []
-        zero3 = c(np.zeros(3))
-        eye = c(np.eye(3))
-        for jnt, b, anchor, axis in axes:
-            if jnt.type == _HINGE:
-                rows.append(jnp.concatenate([axis, jnp.cross(anchor, axis)])[None])
-            elif jnt.type == _SLIDE:
-                rows.append(jnp.concatenate([zero3, axis])[None])
-            else:
-                if jnt.type == _FREE:
-                    rows.append(jnp.concatenate([jnp.zeros((3, 3), dtype), eye], axis=1))
-                frame = xmat[b].T  # rows: the body axes in world coordinates
-                rows.append(jnp.concatenate([frame, jnp.cross(anchor[None, :], frame)], axis=1))
-        cdof = jnp.concatenate(rows, axis=0) if rows else jnp.zeros((0, 6), dtype)
-        return _Frames(xpos, xmat, cdof)
+                    if jnt.type == _BALL:
+                        ball = len(axes)
+                        axes.append(None)  # the body's final axes, filled in below
+                        anchors.append(jnp.broadcast_to(anchor, (3, 3)))
+                    else:
+                        axes.append(axis[None])
+                        anchors.append(anchor[None])
+                if ball is not None:
+                    axes[ball] = rot.T  # rows: the body axes in world coordinates
+            xpos_list.append(p)
+            xmat_list.append(rot)
+        body_xpos = jnp.stack(xpos_list)
+        body_xmat = jnp.stack(xmat_list)
+        if not axes:
+            return _Frames(body_xpos, body_xmat, jnp.zeros((0, 6), dtype))
+        axis = jnp.concatenate(axes)
+        anchor = jnp.concatenate(anchors)
+        rotational = c(self.dof_rotational[:, None])
+        cdof = jnp.concatenate([axis * rotational, jnp.cross(anchor, axis) * rotational + axis * (1 - rotational)], 1)
+        return _Frames(body_xpos, body_xmat, cdof)
 
     def kinematics(self, params: RigidParams, qpos) -> Kinematics:
         """Body and site poses, equal to MuJoCo's `mj_kinematics`.
@@ -637,6 +669,29 @@ class RigidBackend:
         qpos = self._check("qpos", qpos, self.nq)
         frames = self._frames(qpos)
         return self._kinematics_from(frames)
+
+    def site_jacobians(self, params: RigidParams, qpos):
+        """Site Jacobians from the same recursion, equal to MuJoCo's `mj_jacSite`.
+
+        Args:
+            params: The parameters (unused; a uniform interface).
+            qpos: (nq,) positions.
+
+        Returns:
+            ``(jacp, jacr)``, each (nsite, 3, nv): the world-frame linear velocity of each site
+            and the world-frame angular velocity of its body per unit qvel.
+        """
+        del params
+        qpos = self._check("qpos", qpos, self.nq)
+        frames = self._frames(qpos)
+        kin = self._kinematics_from(frames)
+        dtype = qpos.dtype
+        moves = jnp.asarray(self.anc_dof[self.site_bodyid], dtype)[:, None, :]  # (nsite, 1, nv)
+        angular = frames.cdof[:, :3].T  # (3, nv)
+        linear = frames.cdof[:, 3:].T
+        # the velocity of the point p: v_O + ω × p, per dof
+        jacp = linear[None] + jnp.cross(angular.T[None, :, :], kin.site_xpos[:, None, :]).swapaxes(1, 2)
+        return jacp * moves, angular[None] * moves
 
     def _kinematics_from(self, frames):
         dtype = frames.xpos.dtype
@@ -678,20 +733,39 @@ class RigidBackend:
         """The tangent of `_rnea` at fixed qacc, given the tangents of the motion axes (dcdof),
         of the bodies' placements (body_shift: each body's displacement as a motion; a spatial
         inertia moves as ``dI = s ×f I - I s ×m``), of the inertial parameters (dinertia6) and
-        of qvel. Forward-mode of `_rnea` written out, so that dI is never formed."""
+        of qvel. Forward-mode of `_rnea` written out, so that dI is never formed. None stands
+        for a zero tangent (dcdof and body_shift together), and its terms are skipped."""
         dtype = cdof.dtype
         anc = jnp.asarray(self.anc_dof, dtype)
         before = jnp.asarray(self.before, dtype)
-        qd, dqd = qvel[:, None], dqvel[:, None]
+        qd = qvel[:, None]
+        moved = dcdof is not None
         vj = cdof * qd
-        dvj = dcdof * qd + cdof * dqd
+        if not moved and dqvel is None:  # the inertial parameters' tangent only
+            cvel = anc @ vj
+            cacc = jnp.concatenate([jnp.zeros(3, dtype), -jnp.asarray(self.gravity, dtype)]) + anc @ (
+                cdof * qacc[:, None] + _cross_motion(jnp.asarray(self.before, dtype) @ vj, cdof) * qd
+            )
+            df = jnp.einsum("bij,bj->bi", dinertia6, cacc) + _cross_force(
+                cvel, jnp.einsum("bij,bj->bi", dinertia6, cvel)
+            )
+            return jnp.sum(cdof * (anc.T @ df), axis=-1)
+        if moved and dqvel is not None:
+            dvj = dcdof * qd + cdof * dqvel[:, None]
+        else:
+            dvj = dcdof * qd if moved else cdof * dqvel[:, None]
         cvel, dcvel = anc @ vj, anc @ dvj
         vb, dvb = before @ vj, before @ dvj
         cdof_dot = _cross_motion(vb, cdof)
-        dcdof_dot = _cross_motion(dvb, cdof) + _cross_motion(vb, dcdof)
+        dcdof_dot = _cross_motion(dvb, cdof)
         acc0 = jnp.concatenate([jnp.zeros(3, dtype), -jnp.asarray(self.gravity, dtype)])
         cacc = acc0 + anc @ (cdof * qacc[:, None] + cdof_dot * qd)
-        dcacc = anc @ (dcdof * qacc[:, None] + dcdof_dot * qd + cdof_dot * dqd)
+        dacc_j = dcdof_dot * qd
+        if moved:
+            dacc_j = dacc_j + (dcdof * qacc[:, None] + _cross_motion(vb, dcdof) * qd)
+        if dqvel is not None:
+            dacc_j = dacc_j + cdof_dot * dqvel[:, None]
+        dcacc = anc @ dacc_j
 
         def apply(inertia, v):
             return jnp.einsum("bij,bj->bi", inertia, v)
@@ -699,13 +773,17 @@ class RigidBackend:
         ia = apply(inertia6, cacc)
         h = apply(inertia6, cvel)
         f = ia + _cross_force(cvel, h)
-        dia = _cross_force(body_shift, ia) + apply(inertia6, dcacc - _cross_motion(body_shift, cacc))
-        dh = _cross_force(body_shift, h) + apply(inertia6, dcvel - _cross_motion(body_shift, cvel))
+        if moved:
+            dia = _cross_force(body_shift, ia) + apply(inertia6, dcacc - _cross_motion(body_shift, cacc))
+            dh = _cross_force(body_shift, h) + apply(inertia6, dcvel - _cross_motion(body_shift, cvel))
+        else:
+            dia, dh = apply(inertia6, dcacc), apply(inertia6, dcvel)
         if dinertia6 is not None:
             dia = dia + apply(dinertia6, cacc)
             dh = dh + apply(dinertia6, cvel)
         df = dia + _cross_force(dcvel, h) + _cross_force(cvel, dh)
-        return jnp.sum(dcdof * (anc.T @ f) + cdof * (anc.T @ df), axis=-1)
+        dtau = jnp.sum(cdof * (anc.T @ df), axis=-1)
+        return dtau + jnp.sum(dcdof * (anc.T @ f), axis=-1) if moved else dtau
 
     def _mass(self, cdof, inertia6, armature):
         """Composite-rigid-body mass matrix (nv, nv), armature on the diagonal."""
@@ -800,7 +878,14 @@ class RigidBackend:
             constraints or active joint limits. Differentiable (forward and reverse mode)
             through an analytical rule (module docstring).
         """
-        return _qacc(self, *self._inputs(params, qpos, qvel, ctrl, diag))
+        return _qacc_jacobian_rule(self, *self._inputs(params, qpos, qvel, ctrl, diag))
+
+    def qacc_vector_rule(self, params: RigidParams, qpos, qvel, ctrl, diag=None) -> jax.Array:
+        """`qacc` with the other analytical rule: each tangent direction costs one residual
+        tangent (`qacc`'s rule forms the 2 nv + nu Jacobian columns once per point and applies
+        them). Cheaper for a single `jax.jvp`; `qacc`'s is faster under `jax.jacfwd` of a
+        whole stage (1.6 against 2.1 ms for 100 Panda stages, benchmarks/bench_rigid.py)."""
+        return _qacc_vector_rule(self, *self._inputs(params, qpos, qvel, ctrl, diag))
 
     def qacc_derivatives(self, params: RigidParams, qpos, qvel, ctrl, diag=None):
         """qacc and its Jacobians in the tangent space, analytically (module docstring).
@@ -818,30 +903,41 @@ class RigidBackend:
             parameters are held fixed (use `jax.jacfwd` of `qacc` for those).
         """
         params, qpos, qvel, ctrl, diag = self._inputs(params, qpos, qvel, ctrl, diag)
-        frames, inertia6, factor, qacc = self._solve_parts(params, qpos, qvel, ctrl, diag)
+        parts = self._solve_parts(params, qpos, qvel, ctrl, diag)
+        return (parts[-1], *self._jacobians(params, qpos, qvel, ctrl, *parts))
+
+    def _jacobians(self, params, qpos, qvel, ctrl, frames, inertia6, factor, qacc):
+        """(∂qacc/∂δ, ∂qacc/∂qvel, ∂qacc/∂ctrl) at a solved qacc: 2 nv residual columns and
+        one solve with M's factor."""
         dtype = qacc.dtype
         nv = self.nv
         moves = jnp.asarray(self.moves, dtype)
         anc = jnp.asarray(self.anc_dof, dtype)
 
-        def column(delta, dqvel):
+        coordinates = jnp.asarray(self._coordinate_matrix(), dtype)
+
+        def forces(q, v):
+            return self._passive(params, q, v) + self._actuator(q, v, ctrl)
+
+        def position_column(delta):
             shift = frames.cdof * delta[:, None]
             dcdof = _cross_motion(moves @ shift, frames.cdof)
-            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, anc @ shift, None, dqvel)
+            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, anc @ shift, None, None)
             # passive and actuator forces depend on hinge and slide coordinates only
-            dqpos = jnp.asarray(self._coordinate_matrix(), dtype) @ delta
-            _, dforce = jax.jvp(
-                lambda q, v: self._passive(params, q, v) + self._actuator(q, v, ctrl), (qpos, qvel), (dqpos, dqvel)
-            )
+            _, dforce = jax.jvp(lambda q: forces(q, qvel), (qpos,), (coordinates @ delta,))
+            return drnea - dforce
+
+        def velocity_column(dqvel):
+            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, None, None, None, dqvel)
+            _, dforce = jax.jvp(lambda v: forces(qpos, v), (qvel,), (dqvel,))
             return drnea - dforce
 
         eye = jnp.eye(nv, dtype=dtype)
-        zero = jnp.zeros((nv, nv), dtype)
-        residual = jax.vmap(column)(jnp.concatenate([eye, zero]), jnp.concatenate([zero, eye]))  # (2nv, nv)
+        residual = jnp.concatenate([jax.vmap(position_column)(eye), jax.vmap(velocity_column)(eye)])  # (2nv, nv)
         dforce_du = jax.jacfwd(lambda u: self._actuator(qpos, qvel, u))(ctrl)  # (nv, nu)
         rhs = jnp.concatenate([-residual.T, dforce_du], axis=1)
         solved = cho_solve((factor, True), rhs)
-        return qacc, solved[:, :nv], solved[:, nv : 2 * nv], solved[:, 2 * nv :]
+        return solved[:, :nv], solved[:, nv : 2 * nv], solved[:, 2 * nv :]
 
     def _spring_matrix(self):
         """(nv, nspring) 0/1: which dof each joint spring acts on."""
@@ -924,12 +1020,13 @@ def _inertia_matrix(principal, offdiag):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _qacc(backend, params, qpos, qvel, ctrl, diag):
+def _qacc_vector_rule(backend, params, qpos, qvel, ctrl, diag):
     return backend._qacc_plain(params, qpos, qvel, ctrl, diag)
 
 
-@_qacc.defjvp
-def _qacc_jvp(backend, primals, tangents):
+@_qacc_vector_rule.defjvp
+def _qacc_vector_rule_jvp(backend, primals, tangents):
+    """One residual tangent per tangent direction (batched by `jax.jacfwd`)."""
     params, qpos, qvel, ctrl, diag = primals
     dparams, dqpos, dqvel, dctrl, ddiag = tangents
     frames, inertia6, factor, qacc = backend._solve_parts(*primals)
@@ -950,3 +1047,41 @@ def _qacc_jvp(backend, primals, tangents):
     )
     dresidual = drnea + (dparams.dof_armature + ddiag) * qacc - dforce
     return qacc, -cho_solve((factor, True), dresidual)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _qacc_jacobian_rule(backend, params, qpos, qvel, ctrl, diag):
+    return backend._qacc_plain(params, qpos, qvel, ctrl, diag)
+
+
+@functools.partial(_qacc_jacobian_rule.defjvp, symbolic_zeros=True)
+def _qacc_jacobian_rule_jvp(backend, primals, tangents):
+    """The same derivative through the explicit Jacobians: computed once per point from the
+    primals (unbatched under `jax.jacfwd`), then applied to the tangents."""
+    params, qpos, qvel, ctrl, diag = primals
+    dparams, dqpos, dqvel, dctrl, ddiag = tangents
+    parts = backend._solve_parts(*primals)
+    frames, inertia6, factor, qacc = parts
+    jac_q, jac_v, jac_u = backend._jacobians(params, qpos, qvel, ctrl, *parts)
+    zero = jax.custom_derivatives.SymbolicZero
+    dqacc = jnp.zeros_like(qacc)
+    if not isinstance(dqpos, zero):
+        dqacc = dqacc + jac_q @ backend._tangent(qpos, dqpos)
+    if not isinstance(dqvel, zero):
+        dqacc = dqacc + jac_v @ dqvel
+    if not isinstance(dctrl, zero) and backend.nu:
+        dqacc = dqacc + jac_u @ dctrl
+    residual = jnp.zeros_like(qacc)
+    if not isinstance(ddiag, zero):
+        residual = residual + ddiag * qacc
+    leaves = jax.tree_util.tree_leaves(dparams, is_leaf=lambda x: isinstance(x, zero))
+    if not all(isinstance(x, zero) for x in leaves):
+        dparams = jax.tree_util.tree_map(
+            lambda t, p: jnp.zeros_like(p) if isinstance(t, zero) else t, dparams, params,
+            is_leaf=lambda x: isinstance(x, zero),
+        )
+        _, dinertia6 = jax.jvp(lambda p: backend._inertia6(p, frames), (params,), (dparams,))
+        drnea = backend._rnea_tangent(frames.cdof, inertia6, qvel, qacc, None, None, dinertia6, None)
+        _, dpassive = jax.jvp(lambda p: backend._passive(p, qpos, qvel), (params,), (dparams,))
+        residual = residual + drnea + dparams.dof_armature * qacc - dpassive
+    return qacc, dqacc - cho_solve((factor, True), residual)
