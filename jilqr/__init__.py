@@ -13,6 +13,7 @@ from ._kkt import optimality as optimality
 from ._kkt import solution_tangent as solution_tangent
 from ._options import ALOptions as ALOptions
 from ._options import BoxQPOptions as BoxQPOptions
+from ._options import InteriorPointOptions as InteriorPointOptions
 from ._options import Options as Options
 from ._problem import Problem as Problem
 from ._problem import rollout as rollout

@@ -202,6 +202,76 @@ class ALOptions:
                                        penalty_max=1e6, hessian="gauss-newton"), **changes)
 
 
+@dataclasses.dataclass(frozen=True)
+class InteriorPointOptions:
+    """Options of the primal-dual interior point (`Options(constraints=InteriorPointOptions())`).
+
+    An IPDDP-style iteration (`jilqr._interior_point`): slacks and duals for the
+    inequalities and a primal-dual augmented Lagrangian for the equalities, all condensed into
+    each stage of the one Riccati backward pass, so that every multiplier moves every
+    iteration; a fraction-to-the-boundary filter line search; IPOPT's monotone barrier
+    schedule. The iteration cap, the step sizes and Tassa's regularization are those of
+    `Options`. Hashable, nested in `Options`.
+
+    Attributes:
+        tol: KKT tolerance (1e-8): the solve converges when IPOPT's scaled KKT error (dual
+            residual, primal residual g + s and h, complementarity s y) is at most
+            ``max(tol, 100 eps)`` (eps of the dtype: 1.2e-5 in float32).
+        barrier_init: The first barrier weight mu (0.1, IPOPT's).
+        kappa_eps: The barrier subproblem counts as solved when its KKT error is at most
+            ``kappa_eps * mu`` (10, IPOPT's).
+        kappa_mu: mu <- min(kappa_mu mu, mu^theta_mu) (0.2, IPOPT's).
+        theta_mu: See `kappa_mu` (1.5, IPOPT's): superlinear decrease.
+        tau_min: Fraction to the boundary: ``tau = max(tau_min, 1 - mu)`` (0.99).
+        equality_penalty: The first rho of the equalities' primal-dual augmented Lagrangian
+            (10); rho = equality_penalty * barrier_init / mu as mu falls, up to
+            1 / sqrt(eps) (6.7e7 in float64). The fixed point is the exact KKT point for any
+            rho; rho sets how far each multiplier step goes (the multipliers' error
+            contracts by about 1 / (1 + rho sigma) per iteration).
+        hessian: The stage Hessian. ``"gauss-newton"`` (default): the costs' Hessians, the
+            slacks' ``G^T (y / s) G`` and the equalities' ``rho C^T C``, without the
+            constraints' or the dynamics' second derivatives. ``"constraints"``: plus the
+            constraints' second derivatives times their multipliers. ``"exact"``: plus the
+            dynamics' times the costates (as ``Options(hessian="exact")``). Measured
+            (benchmarks/bench_constraints.py's first three problems): the exact and the
+            constraints' curvature make the stage Hessian indefinite near the obstacles
+            and the unicycle stops at the iteration cap; Gauss-Newton converges on all three.
+
+    Raises:
+        ValueError: A value out of range or an unknown `hessian`.
+    """
+
+    tol: float = 1e-8
+    barrier_init: float = 0.1
+    kappa_eps: float = 10.0
+    kappa_mu: float = 0.2
+    theta_mu: float = 1.5
+    tau_min: float = 0.99
+    equality_penalty: float = 10.0
+    hessian: str = "gauss-newton"
+
+    def __post_init__(self):
+        if self.hessian not in ("gauss-newton", "constraints", "exact"):
+            raise ValueError(f"hessian must be 'gauss-newton', 'constraints' or 'exact', got {self.hessian!r}")
+        if not self.tol > 0 or not self.barrier_init > 0 or not self.equality_penalty > 0:
+            raise ValueError("InteriorPointOptions: tol, barrier_init and equality_penalty must be > 0")
+        if not 0 < self.kappa_mu < 1 or not 1 < self.theta_mu < 2 or not 0 < self.tau_min < 1:
+            raise ValueError("InteriorPointOptions: need 0 < kappa_mu < 1, 1 < theta_mu < 2, 0 < tau_min < 1")
+        if not self.kappa_eps > 0:
+            raise ValueError(f"kappa_eps must be > 0, got {self.kappa_eps}")
+
+    def replace(self, **changes) -> "InteriorPointOptions":
+        """A copy with some fields changed (checked like a fresh one).
+
+        Args:
+            **changes: Field names and their new values.
+
+        Returns:
+            A new `InteriorPointOptions`.
+        """
+        return dataclasses.replace(self, **changes)
+
+
 # ----------------------------------------------------------------------------- constraint values
 
 
@@ -249,8 +319,9 @@ class Options:
             regularized value update has no parallel form, `jilqr._parallel_riccati`). It
             needs l_uu positive definite and does not support input bounds or
             ``hessian="exact"`` (NotImplementedError).
-        constraints: `ALOptions` of the augmented Lagrangian, used by problems with
-            general constraints (`Problem(..., inequality=..., equality=...)`).
+        constraints: How problems with general constraints (`Problem(..., inequality=...,
+            equality=...)`) are solved: `ALOptions` (default: the augmented Lagrangian around
+            iLQR) or `InteriorPointOptions` (the primal-dual interior point, docs/constraints.md).
         batch_decisions: Under `jax.vmap`, take the loop's decisions once per batch
             (default True, `jilqr._batching`): a member that has converged pays for no
             further iteration of the others, the lazy derivatives and the staged line
@@ -274,7 +345,8 @@ class Options:
             largest to smallest, an unknown `line_search`, `hessian`, `backward_pass` or
             `shooting`, or `delta_0` <= 1.
         NotImplementedError: ``backward_pass="parallel"`` with ``hessian="exact"``.
-        TypeError: `qp` is not a `BoxQPOptions` or `constraints` not an `ALOptions`.
+        TypeError: `qp` is not a `BoxQPOptions` or `constraints` not an `ALOptions` or
+            `InteriorPointOptions`.
     """
 
     max_iterations: int = 200
@@ -290,7 +362,7 @@ class Options:
     hessian: str = "gauss-newton"
     qp: BoxQPOptions = BoxQPOptions()
     backward_pass: str = "sequential"
-    constraints: ALOptions = ALOptions()
+    constraints: ALOptions | InteriorPointOptions = ALOptions()
     batch_decisions: bool = True
     shooting: str = "single"
 
@@ -315,8 +387,9 @@ class Options:
                                       "term depends on V'_x inside the recursion); use backward_pass='sequential'")
         if not isinstance(self.qp, BoxQPOptions):
             raise TypeError(f"qp must be a jilqr.BoxQPOptions, got {type(self.qp).__name__}")
-        if not isinstance(self.constraints, ALOptions):
-            raise TypeError(f"constraints must be a jilqr.ALOptions, got {type(self.constraints).__name__}")
+        if not isinstance(self.constraints, (ALOptions, InteriorPointOptions)):
+            raise TypeError(f"constraints must be a jilqr.ALOptions or jilqr.InteriorPointOptions, got "
+                            f"{type(self.constraints).__name__}")
         if self.delta_0 <= 1:
             raise ValueError(f"delta_0 must be > 1, got {self.delta_0}")
 

@@ -23,7 +23,8 @@ class Status(enum.IntEnum):
         INVALID_BOUNDS: 4, some input bound is NaN, lower > upper, lower = +inf or
             upper = -inf; nothing was optimized.
         CONSTRAINT_VIOLATION: 5, the augmented Lagrangian stopped with the violation still
-            above `ALOptions.tol`.
+            above `ALOptions.tol`, or the interior point without converging and with the
+            violation above `InteriorPointOptions.tol` (an infeasible problem).
         NOT_SOLVED: 6, an MPC step that ran no solve by design (a probe step of the
             identification phase).
     """
@@ -91,7 +92,9 @@ _MESSAGES = {
     Status.CONSTRAINT_VIOLATION: (
         "constraint_violation: the augmented Lagrangian stopped at ALOptions.max_outer_iterations "
         "(or the penalty cap) with the constraint violation still above ALOptions.tol (an "
-        "infeasible problem, or raise max_outer_iterations / penalty_max)"
+        "infeasible problem, or raise max_outer_iterations / penalty_max); or the interior point "
+        "(InteriorPointOptions) stopped without converging with the violation above its tol (an "
+        "infeasible problem, or raise Options.max_iterations)"
     ),
     Status.NOT_SOLVED: (
         "not_solved: this MPC step ran no solve by design (a probe step of the identification "
@@ -195,15 +198,27 @@ class Multipliers(NamedTuple):
 
 
 class ConstraintInfo(NamedTuple):
-    """What the augmented Lagrangian returns (`Solution.constraints`).
+    """What a constrained solve returns (`Solution.constraints`): the augmented Lagrangian's
+    (`jilqr.ALOptions`) or the interior point's (`jilqr.InteriorPointOptions`).
 
     Attributes:
         violation: The largest violation over all constraints and stages: max(g, 0) for
             inequalities, |h| for equalities, of the returned (X, U).
-        multipliers: `Multipliers` (inequality ones >= 0).
-        penalties: `Multipliers`-shaped penalties rho.
-        outer_iterations: Augmented Lagrangian (multiplier update) iterations.
-        inner_iterations: Total iLQR iterations over all outer iterations.
+        multipliers: `Multipliers` (inequality ones >= 0); the interior point's duals y
+            (inequalities) and lam (equalities).
+        penalties: `Multipliers`-shaped penalties rho (the interior point: its equality
+            penalty on the equality rows, 0 on the inequality rows).
+        outer_iterations: Augmented Lagrangian: multiplier updates. Interior point: barrier
+            updates.
+        inner_iterations: Total iLQR iterations (all outer iterations; the interior point's
+            iterations).
+        slacks: Interior point: `Multipliers`-shaped slacks s > 0 of the inequalities
+            (g + s = 0 at convergence; zero on the equality rows). ``None`` for the
+            augmented Lagrangian.
+        barrier: Interior point: the final barrier weight mu. ``None`` for the augmented
+            Lagrangian.
+        kkt_error: Interior point: IPOPT's scaled KKT error (dual residual, primal residual,
+            complementarity s y) of the returned point. ``None`` for the augmented Lagrangian.
     """
 
     violation: jax.Array
@@ -211,6 +226,9 @@ class ConstraintInfo(NamedTuple):
     penalties: Multipliers
     outer_iterations: jax.Array
     inner_iterations: jax.Array
+    slacks: "Multipliers | None" = None
+    barrier: "jax.Array | None" = None
+    kkt_error: "jax.Array | None" = None
 
 
 class Solution(NamedTuple):

@@ -19,9 +19,10 @@ import numpy as np
 from . import _bounds
 from ._adjoint import AbstractAdjoint, ImplicitAdjoint, implicit_solution
 from ._augmented_lagrangian import al_iterate
+from ._interior_point import ip_iterate, ip_multipliers_for_tangent
 from ._iterate import iterate
 from ._kkt import constrained_tangent, unconstrained_tangent
-from ._options import Options
+from ._options import InteriorPointOptions, Options
 from ._problem import Problem, note_problem, rollout, validate
 from ._solution import THROW_TRACED, Solution, SolveError, Status, is_traced
 
@@ -50,8 +51,21 @@ def _constrained(problem, X, U, params, options, *, fixed_iterations=False, **kw
     return al_iterate(problem, X, U, params, options, **kw)
 
 
-def _method(problem: Problem) -> _Method:
+def _interior(problem, X, U, params, options, *, fixed_iterations=False, **kw):
+    if fixed_iterations:
+        raise NotImplementedError(_UNROLLED_CONSTRAINED)
+    return ip_iterate(problem, X, U, params, options, **kw)
+
+
+def _interior_tangent(problem, sol, *args, **kw):
+    """`constrained_tangent` with the active set that complementarity gives (y > s)."""
+    return constrained_tangent(problem, ip_multipliers_for_tangent(sol), *args, **kw)
+
+
+def _method(problem: Problem, options: Options) -> _Method:
     """How `problem` is solved and differentiated: decided here, once."""
+    if problem.constrained and isinstance(options.constraints, InteriorPointOptions):
+        return _Method(_interior, _interior_tangent)
     if problem.constrained:
         return _Method(_constrained, constrained_tangent)
     return _Method(_unconstrained, unconstrained_tangent)
@@ -59,8 +73,9 @@ def _method(problem: Problem) -> _Method:
 
 _UNROLLED_CONSTRAINED = (
     "jilqr: UnrolledAdjoint is not supported for problems with general constraints (the augmented "
-    "Lagrangian's outer lax.while_loop cannot be unrolled for reverse mode). Use ImplicitAdjoint (the "
-    "default), which differentiates the KKT conditions with the active constraints held fixed."
+    "Lagrangian's outer lax.while_loop, and the interior point's loop, cannot be unrolled for reverse "
+    "mode). Use ImplicitAdjoint (the default), which differentiates the KKT conditions with the active "
+    "constraints held fixed."
 )
 
 
@@ -70,7 +85,7 @@ def warm_solve(problem: Problem, X, U, params, options: Options, *, mu=None, bou
     X[0], params and bounds (the warm start X[1:], U gets zero derivatives): one MPC step's
     solve. Traceable. For a constrained problem the augmented Lagrangian, warm-started from
     `multipliers` and `penalties`. `active=False` runs no iteration (see `iterate`)."""
-    method = _method(problem)
+    method = _method(problem, options)
 
     def primal(x0, warm, params, bounds, t0):
         return method.iterate(problem, warm[0].at[0].set(x0), warm[1], params, options, mu=mu, bounds=bounds,
@@ -89,7 +104,7 @@ def _solve(problem: Problem, x0, U0, params, options: Options, fixed_iterations:
     x0_safe = jnp.where(jnp.isfinite(x0), x0, 0.0)
     U0 = _bounds.project(U0, bounds)
     X0, _ = rollout(problem, x0_safe, U0, params, t0)
-    sol = _method(problem).iterate(problem, X0, U0, params, options, start_ok=inputs_ok & bounds_ok,
+    sol = _method(problem, options).iterate(problem, X0, U0, params, options, start_ok=inputs_ok & bounds_ok,
                                    fixed_iterations=fixed_iterations, bounds=bounds, t0=t0)
     # A non-finite start returns finite, unchanged inputs and status NONFINITE, so that a
     # vmapped batch survives one bad member; invalid bounds give INVALID_BOUNDS likewise.
@@ -170,7 +185,7 @@ def solve(problem: Problem, x0, U0, params=None, options: Options = Options(),
     bounds = _bounds.normalize(bounds, U0.shape[0], U0.shape[1], U0.dtype)
     note_problem(problem, x0.shape, U0.shape)
     t0 = _check_t0(t0)
-    sol = adjoint.solve(_solve, _method(problem).tangent, problem, x0, U0, params, options, bounds, t0)
+    sol = adjoint.solve(_solve, _method(problem, options).tangent, problem, x0, U0, params, options, bounds, t0)
     if throw:
         _raise_if_failed(sol, "jilqr.solve")
     return sol
@@ -209,7 +224,7 @@ def _solve_from(problem: Problem, X, U, params, mu, options: Options, bounds=Non
 
     U_safe = _bounds.project(U_safe, bounds)
 
-    method = _method(problem)
+    method = _method(problem, options)
 
     def primal(x0, warm, params, bounds, t0):
         X, U, mu, ok = warm

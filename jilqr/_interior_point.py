@@ -1,0 +1,520 @@
+"""General constraints by a primal-dual interior-point iLQR (IPDDP-style), whose multipliers
+move every iteration.
+
+The problem
+
+    min sum_i l(x_i, u_i) + l_f(x_N)   s.t.  x_{i+1} = f(x_i, u_i),
+          g(x_i, u_i) <= 0, h(x_i, u_i) = 0 (i = 0..N-1),  g_f(x_N) <= 0, h_f(x_N) = 0
+
+is solved with slacks s > 0 and duals y > 0 for the inequalities, g + s = 0 (the
+infeasible-start variant of Pavlov, Shames & Manzie, "Interior Point Differential Dynamic
+Programming", 2021: the residual r_p = g + s need not be zero along the way), a log barrier
+-mu sum log s, and for the equalities a primal-dual augmented Lagrangian with multipliers
+lam and a penalty rho whose multipliers take one Newton step every iteration (so the fixed
+point is the exact KKT point for any rho). Final inequalities and equalities are handled
+the same way at x_N.
+
+One iteration linearizes the KKT conditions of each stage about the current point,
+
+    Q_zz dz + G^T dy + C^T dlam = -(Q_z + G^T y + C^T lam)     (stationarity)
+    G dz + ds = -(g + s),   S dy + Y ds = mu - S y,   C dz - dlam / rho = -h,
+
+and eliminates (ds, dy, dlam) stage by stage: with Sigma = Y S^-1,
+
+    L~ = l_z + G^T (y + (Y g + mu) / s) + C^T (lam + rho h),
+    H~ = l_zz + sum_j y_j g_j,zz + sum_k (lam + rho h)_k h_k,zz + G^T Sigma G + rho C^T C,
+
+which are the stage cost terms fed to the one Riccati stage kernel (`_riccati.stage`, via
+`_backward_pass.backward_pass`); the final ones go into V_N likewise. The forward pass rolls
+out du = alpha k + K dx (every alpha of `Options.alphas` in parallel with `vmap`, as
+`_line_search`), and recovers with the realised dz(alpha)
+
+    s+ = s - alpha (g + s) - G dz,   y+ = y + alpha (Y g + mu) / s + Sigma G dz,
+    lam+ = lam + rho (alpha h + C dz),
+
+keeping s+ >= (1 - tau) s (fraction to the boundary, tau = max(0.99, 1 - mu); a y+
+component below (1 - tau) y is held there). Of the alphas that keep s+ in bounds, the
+largest acceptable one to a filter of (theta, phi) pairs is taken: theta = sum |g + s| +
+sum |h| (infeasibility), phi = J - mu sum log s (the barrier cost). A rejected iteration
+raises Tassa's regularization (`Options.mu_*`), as `_iterate` does.
+
+The barrier follows IPOPT's monotone rule: once the barrier subproblem's KKT error E_mu
+(scaled dual residual, primal residual, centrality |s y - mu|) is at most kappa_eps mu,
+mu <- max(tol / 10, min(kappa_mu mu, mu^theta_mu)) (0.2 and 1.5, IPOPT's), repeatedly
+within one iteration while the test holds. The solve converges when E_0 <= tol. The dual
+residual comes from the costates of the current trajectory (a backward scan of
+lam_i = l_x + G_x^T y + C_x^T lam + f_x^T lam_{i+1}), so it is the KKT residual of the
+original problem, independent of the condensation.
+
+On a state manifold every Jacobian is taken in the tangent space (the constraint functions
+composed with the retraction at dz = 0, as `_derivatives` does for the costs).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._backward_pass import backward_pass
+from ._constraints import constraint_values, final_values, max_violation, stage_values
+from ._derivatives import Derivatives, curvature_points, derivatives, dynamics_curvature
+from ._iterate import _decrease_mu, _increase_mu
+from ._line_search import forward_pass
+from ._options import InteriorPointOptions, Options
+from ._problem import Problem, stage_times, trajectory_cost
+from ._solution import ConstraintInfo, History, Multipliers, Solution, Status
+
+_FILTER = 32  # entries of the line search's filter (a ring; the oldest is overwritten)
+
+
+class _Linearized(NamedTuple):
+    """The constraints of one trajectory and their first derivatives in dz (tangent space)."""
+
+    g: jax.Array  # (N, p)
+    G: jax.Array  # (N, p, nt+m)
+    h: jax.Array  # (N, q)
+    C: jax.Array  # (N, q, nt+m)
+    gf: jax.Array  # (pf,)
+    Gf: jax.Array  # (pf, nt)
+    hf: jax.Array  # (qf,)
+    Cf: jax.Array  # (qf, nt)
+
+
+class _Duals(NamedTuple):
+    s: jax.Array  # (N, p) slacks
+    y: jax.Array  # (N, p) inequality duals
+    lam: jax.Array  # (N, q) equality multipliers
+    sf: jax.Array  # (pf,)
+    yf: jax.Array  # (pf,)
+    lamf: jax.Array  # (qf,)
+
+
+class _Carry(NamedTuple):
+    X: jax.Array
+    U: jax.Array
+    cost: jax.Array
+    duals: _Duals
+    derivs: Derivatives
+    lin: _Linearized
+    stale: jax.Array
+    K: jax.Array
+    k: jax.Array
+    barrier: jax.Array
+    reg: jax.Array  # Tassa's mu
+    delta: jax.Array
+    filter: jax.Array  # (_FILTER, 2): (theta, phi), +inf where empty
+    filter_at: jax.Array
+    updates: jax.Array  # barrier updates so far
+    kkt: jax.Array  # E_0 of the current point
+    kkt_prev: jax.Array  # E_0 of the point before the last accepted step
+    iteration: jax.Array
+    status: jax.Array
+    done: jax.Array
+    history: History
+
+
+def _local_stage(problem: Problem, params):
+    """(dz, x, u, t) -> (g, h) of the stage at (retract(x, dx), u + du)."""
+
+    def fn(dz, x, u, t):
+        nt = dz.shape[0] - u.shape[0]
+        return stage_values(problem, problem.retract(x, dz[:nt]), u + dz[nt:], t, params)
+
+    return fn
+
+
+def _local_final(problem: Problem, params):
+    def fn(dx, x, t):
+        return final_values(problem, problem.retract(x, dx), t, params)
+
+    return fn
+
+
+def linearize(problem: Problem, X, U, params, t0) -> _Linearized:
+    """Constraint values and Jacobians along (X, U), in the tangent space."""
+    N, m = U.shape
+    nt = problem.tangent_dim(X.shape[-1])
+    T = stage_times(t0, N)
+    zero = jnp.zeros((nt + m,), X.dtype)
+    st = _local_stage(problem, params)
+
+    def stage(x, u, t):
+        g, h = st(zero, x, u, t)
+        G, C = jax.jacfwd(lambda dz: st(dz, x, u, t))(zero)
+        return g, G, h, C
+
+    g, G, h, C = jax.vmap(stage)(X[:-1], U, T)
+    fin = _local_final(problem, params)
+    tf = T[-1] + 1
+    gf, hf = fin(zero[:nt], X[-1], tf)
+    Gf, Cf = jax.jacfwd(lambda dx: fin(dx, X[-1], tf))(zero[:nt])
+    return _Linearized(g, G, h, C, gf, Gf, hf, Cf)
+
+
+def _curvature(problem: Problem, X, U, params, t0, wg, wh, wgf, whf):
+    """(N, nt+m, nt+m) and (nt, nt): the Hessians in dz of wg^T g + wh^T h per stage and of
+    wgf^T g_f + whf^T h_f at x_N (the constraints' part of the Lagrangian's Hessian)."""
+    N, m = U.shape
+    nt = problem.tangent_dim(X.shape[-1])
+    T = stage_times(t0, N)
+    zero = jnp.zeros((nt + m,), X.dtype)
+    st = _local_stage(problem, params)
+
+    def stage(x, u, t, a, b):
+        def w(dz):
+            g, h = st(dz, x, u, t)
+            return jnp.sum(a * g) + jnp.sum(b * h)
+
+        return jax.hessian(w)(zero)
+
+    H = jax.vmap(stage)(X[:-1], U, T, wg, wh)
+    fin = _local_final(problem, params)
+
+    def wf(dx):
+        g, h = fin(dx, X[-1], T[-1] + 1)
+        return jnp.sum(wgf * g) + jnp.sum(whf * h)
+
+    return H, jax.hessian(wf)(zero[:nt])
+
+
+def _mv(A, v):  # A v for stacked (.., r, c) and (.., c)
+    return jnp.sum(A * v[..., None, :], axis=-1)
+
+
+def _mTv(A, v):  # A^T v
+    return jnp.sum(A * v[..., :, None], axis=-2)
+
+
+def _AtDA(A, d):  # A^T diag(d) A
+    return jnp.sum(A[..., :, :, None] * d[..., :, None, None] * A[..., :, None, :], axis=-3)
+
+
+def _costate_residual(d: Derivatives, lin: _Linearized, du: _Duals):
+    """(N, m) dual residuals l_u + G_u^T y + C_u^T lam + f_u^T p_{i+1}, with the costates
+    p_N = l_f,x + G_f^T y_f + C_f^T lam_f, p_i = l_x + G_x^T y + C_x^T lam + f_x^T p_{i+1}."""
+    n = d.n
+    Lz = d.l_z + _mTv(lin.G, du.y) + _mTv(lin.C, du.lam)
+    pN = d.lf_x + _mTv(lin.Gf, du.yf) + _mTv(lin.Cf, du.lamf)
+
+    def step(p, inputs):
+        f_z, L = inputs
+        q = L + _mTv(f_z, p)
+        return q[:n], q[n:]
+
+    _, r = jax.lax.scan(step, pN, (d.f_z, Lz), reverse=True)
+    return r
+
+
+def _linear_step(f_z, K, k, alpha, dbounds):
+    """The step dz(alpha) of the linearized dynamics, dx_{i+1} = f_z dz_i with
+    du_i = alpha k_i + K_i dx_i (clipped to the step bounds): the Newton step that the duals
+    and slacks follow. Taken from the linear model rather than from the rollout's
+    difference of states, whose round-off (eps |x|) the factor y / s of an active
+    constraint (1e10 at mu = 2.5e-9) would turn into a dual residual floor of 5e-8."""
+    nt = f_z.shape[1]
+
+    def step(dx, inputs):
+        F, K_i, k_i, b = inputs
+        du = alpha * k_i + jnp.sum(K_i * dx[None, :], axis=1)
+        if b is not None:
+            du = jnp.clip(du, b[0], b[1])
+        dz = jnp.concatenate([dx, du])
+        return jnp.sum(F * dz[None, :], axis=1), dz
+
+    dxN, dz = jax.lax.scan(step, jnp.zeros((nt,), f_z.dtype), (f_z, K, k, dbounds))
+    return dz, dxN
+
+
+def _primal_error(lin: _Linearized, du: _Duals):
+    """max |g + s|, |h| over every stage and x_N."""
+    parts = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf]
+    one = jnp.zeros((1,), lin.g.dtype)
+    return jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts]))
+
+
+def _kkt_errors(d, lin, du: _Duals, barrier):
+    """(E_mu, E_0): IPOPT's scaled KKT errors of the barrier problem and of the original."""
+    r_d = _costate_residual(d, lin, du)
+    parts_p = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf]
+    dtype = r_d.dtype
+    one = jnp.zeros((1,), dtype)
+    E_p = jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts_p]))
+    ys = [du.y.ravel(), du.yf, du.lam.ravel(), du.lamf]
+    count = sum(a.size for a in ys)
+    s_max = 100.0
+    s_d = jnp.maximum(s_max, sum(jnp.sum(jnp.abs(a)) for a in ys) / max(count, 1)) / s_max
+    ineq = [du.y.ravel(), du.yf]
+    n_in = sum(a.size for a in ineq)
+    s_c = jnp.maximum(s_max, sum(jnp.sum(a) for a in ineq) / max(n_in, 1)) / s_max
+    E_d = jnp.max(jnp.concatenate([one, jnp.abs(r_d).ravel()])) / s_d
+    sy = jnp.concatenate([one, (du.s * du.y).ravel(), du.sf * du.yf])
+    mask = jnp.concatenate([jnp.zeros((1,), bool), jnp.ones((sy.shape[0] - 1,), bool)])
+    E_c = jnp.max(jnp.where(mask, jnp.abs(sy - barrier), 0.0)) / s_c
+    E_c0 = jnp.max(jnp.where(mask, jnp.abs(sy), 0.0)) / s_c
+    return jnp.maximum(jnp.maximum(E_d, E_p), E_c), jnp.maximum(jnp.maximum(E_d, E_p), E_c0)
+
+
+def _primal_residual(g, s):
+    """g + s, with the round-off of evaluating g (below 100 eps max(1, |g|, s)) taken as 0.
+
+    The dual step multiplies r_p by Sigma = y / s, which grows like 1 / mu near an active
+    constraint: a round-off r_p of 3e-17 then moved y by 4e-7 every iteration, and the dual
+    residual never fell below 5e-8 (tests/test_interior_point.py's LQ problem)."""
+    r = g + s
+    return jnp.where(jnp.abs(r) <= 100 * jnp.finfo(r.dtype).eps * jnp.maximum(1.0, jnp.maximum(jnp.abs(g), s)),
+                     0.0, r)
+
+
+def _round_off_zero(h):
+    """h with the entries below 100 eps (absolute) taken as 0: the equalities' round-off,
+    which rho would otherwise carry into the multipliers every iteration."""
+    return jnp.where(jnp.abs(h) <= 100 * jnp.finfo(h.dtype).eps, 0.0, h)
+
+
+def _centring(g, s, y, barrier):
+    """Y r_p - r_c = y (g + s) - (s y - mu): the inequality terms of the condensed step."""
+    return y * _primal_residual(g, s) - (s * y - barrier)
+
+
+def _condensed(problem, X, U, params, t0, d: Derivatives, lin: _Linearized, du: _Duals, barrier, rho,
+               curvature: bool) -> Derivatives:
+    """The stage and final terms with (ds, dy, dlam) eliminated (module docstring)."""
+    sig = du.y / du.s
+    sigf = du.yf / du.sf
+    wg = du.y + _centring(lin.g, du.s, du.y, barrier) / du.s
+    wgf = du.yf + _centring(lin.gf, du.sf, du.yf, barrier) / du.sf
+    lam_h = du.lam + rho * _round_off_zero(lin.h)
+    lam_hf = du.lamf + rho * _round_off_zero(lin.hf)
+    L = d.l_z + _mTv(lin.G, wg) + _mTv(lin.C, lam_h)
+    H = d.l_zz + _AtDA(lin.G, sig) + rho * _AtDA(lin.C, jnp.ones_like(lin.h))
+    Lf = d.lf_x + _mTv(lin.Gf, wgf) + _mTv(lin.Cf, lam_hf)
+    Hf = d.lf_xx + _AtDA(lin.Gf, sigf) + rho * _AtDA(lin.Cf, jnp.ones_like(lin.hf))
+    if curvature:
+        Hc, Hcf = _curvature(problem, X, U, params, t0, du.y, lam_h, du.yf, lam_hf)
+        H, Hf = H + Hc, Hf + Hcf
+    return Derivatives(f_z=d.f_z, l_z=L, l_zz=0.5 * (H + jnp.swapaxes(H, -1, -2)), lf_x=Lf,
+                       lf_xx=0.5 * (Hf + Hf.T))
+
+
+def _merit(cost, g, h, gf, hf, s, sf, barrier, du: _Duals, rho):
+    """(theta, phi) of the filter: theta = sum |g + s|, the inequalities' residual (their
+    linearization is exact in the step); phi = J - mu sum log s + lam^T h + rho / 2 |h|^2,
+    the barrier cost with the equalities' augmented Lagrangian at the multipliers of the
+    step (the function whose Newton step the equality part of the step is)."""
+    theta = jnp.sum(jnp.abs(g + s)) + jnp.sum(jnp.abs(gf + sf))
+    phi = (cost - barrier * (jnp.sum(jnp.log(s)) + jnp.sum(jnp.log(sf))) + jnp.sum(du.lam * h)
+           + jnp.sum(du.lamf * hf) + 0.5 * rho * (jnp.sum(h * h) + jnp.sum(hf * hf)))
+    return theta, phi
+
+
+def initial_duals(problem: Problem, X, U, params, t0, barrier, multipliers=None, slacks=None) -> _Duals:
+    """Slacks pushed off zero (IPOPT's rule: s = max(-g, 1e-2 max(1, |g|))) and centred duals
+    y = mu / s, zero equality multipliers; or the warm start given."""
+    v = constraint_values(problem, X, U, params, t0)
+
+    def push(g):
+        return jnp.maximum(-g, 1e-2 * jnp.maximum(1.0, jnp.abs(g)))
+
+    s, sf = push(v.inequality), push(v.final_inequality)
+    y, yf = barrier / s, barrier / sf
+    lam, lamf = jnp.zeros_like(v.equality), jnp.zeros_like(v.final_equality)
+    if slacks is not None:
+        s = jnp.where(slacks.inequality > 0, slacks.inequality, s)
+        sf = jnp.where(slacks.final_inequality > 0, slacks.final_inequality, sf)
+    if multipliers is not None:
+        y = jnp.where(multipliers.inequality > 0, multipliers.inequality, y)
+        yf = jnp.where(multipliers.final_inequality > 0, multipliers.final_inequality, yf)
+        lam, lamf = multipliers.equality.astype(lam.dtype), multipliers.final_equality.astype(lamf.dtype)
+    return _Duals(s, y, lam, sf, yf, lamf)
+
+
+def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_ok=None, bounds=None, t0=0,
+               multipliers=None, penalties=None, active=None, barrier=None) -> Solution:
+    """The interior-point iteration from (X, U) (a rollout). Traceable. `mu`: Tassa's starting
+    regularization; `multipliers`, `penalties`: a warm start of the duals and of the slacks
+    (`Multipliers`-shaped; zero entries take the cold start's values); `barrier`: the
+    starting barrier weight (default `InteriorPointOptions.barrier_init`)."""
+    ip = options.constraints
+    assert isinstance(ip, InteriorPointOptions)
+    if options.shooting == "multiple":
+        raise NotImplementedError(
+            "jilqr: InteriorPointOptions does not support Options(shooting='multiple') yet (the slack "
+            "recovery of the forward pass assumes rollouts); use shooting='single' or ALOptions")
+    if options.backward_pass == "parallel":
+        raise NotImplementedError("jilqr: InteriorPointOptions needs backward_pass='sequential'")
+    exact = ip.hessian == "exact"  # the dynamics' curvature too
+    if exact and problem.derivatives == "fd":
+        raise NotImplementedError("InteriorPointOptions(hessian='exact') needs the dynamics' second "
+                                  "derivatives, which Problem(derivatives='fd') does not provide; use "
+                                  "InteriorPointOptions(hessian='constraints')")
+    N, m = U.shape
+    n = X.shape[-1]
+    nt = problem.tangent_dim(n)
+    dtype = X.dtype
+    t0 = jnp.asarray(t0, jnp.int32)
+    tol = jnp.maximum(jnp.asarray(ip.tol, dtype), 100 * jnp.finfo(dtype).eps)
+    barrier_min = tol / 10
+    # rho multiplies the round-off of h (eps |x|) into the multipliers' step: at 6.7e7 the
+    # dual residual of the point mass stalled at 2.5e-8; 1e6 (float64) keeps it below 1e-9.
+    rho_max = 1e6 if jnp.finfo(dtype).bits >= 64 else 1e3
+
+    def penalty(barrier):  # rho grows as mu falls: the multipliers' contraction 1 / (1 + rho sigma)
+        return jnp.clip(ip.equality_penalty * ip.barrier_init / barrier, ip.equality_penalty, rho_max)
+    mu0 = jnp.asarray(ip.barrier_init if barrier is None else barrier, dtype)
+    cost = trajectory_cost(problem, X, U, params, t0)
+    duals = initial_duals(problem, X, U, params, t0, mu0, multipliers, penalties)
+    ok0 = jnp.isfinite(cost) & jnp.all(jnp.isfinite(X))
+    if start_ok is not None:
+        ok0 = ok0 & start_ok
+    reg0 = jnp.asarray(options.mu_init if mu is None else mu, dtype)
+    lin_shape = jax.eval_shape(lambda X, U, p: linearize(problem, X, U, p, t0), X, U, params)
+    der_shape = jax.eval_shape(lambda X, U, p: derivatives(problem, X, U, p, t0), X, U, params)
+    zeros = lambda tree: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), tree)  # noqa: E731
+    init = _Carry(
+        X=X, U=U, cost=cost, duals=duals, derivs=zeros(der_shape), lin=zeros(lin_shape), stale=jnp.array(True),
+        K=jnp.zeros((N, m, nt), dtype), k=jnp.zeros((N, m), dtype), barrier=mu0, reg=reg0,
+        delta=jnp.asarray(1.0, dtype), filter=jnp.full((_FILTER, 2), jnp.inf, dtype),
+        filter_at=jnp.asarray(0, jnp.int32), updates=jnp.asarray(0, jnp.int32),
+        kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype), iteration=jnp.asarray(0, jnp.int32),
+        status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
+        done=~ok0 if active is None else ~ok0 | ~active, history=History.empty(options.max_iterations, dtype))
+    alphas = jnp.asarray(options.alphas, dtype)
+    second_fn = dynamics_curvature(problem, params, n) if exact else None
+
+    def body(c: _Carry) -> _Carry:
+        derivs, lin = jax.lax.cond(
+            c.stale, lambda: (derivatives(problem, c.X, c.U, params, t0), linearize(problem, c.X, c.U, params, t0)),
+            lambda: (c.derivs, c.lin))
+        du = c.duals
+        # The barrier schedule (IPOPT's monotone rule), at most a few updates per iteration.
+        barrier, updates = c.barrier, c.updates
+        E_mu, E_0 = _kkt_errors(derivs, lin, du, barrier)
+        fresh = jnp.array(False)
+        for _ in range(4):
+            up = (E_mu <= ip.kappa_eps * barrier) & (barrier > barrier_min) & (E_0 > tol)
+            new = jnp.maximum(barrier_min, jnp.minimum(ip.kappa_mu * barrier, barrier**ip.theta_mu))
+            barrier = jnp.where(up, new, barrier)
+            updates = updates + up.astype(jnp.int32)
+            fresh = fresh | up
+            E_mu = jnp.where(up, _kkt_errors(derivs, lin, du, barrier)[0], E_mu)
+        # IPOPT's "acceptable" exit, at its acceptable_tol (1e-6): the KKT error stalled
+        # (no 10 % decrease in an iteration) with the constraints met to tol. Near an
+        # active constraint y / s grows like 1 / mu, and the round-off of the condensed step
+        # then left the dual residual of the disc problem at 2.5e-8 for 180 iterations.
+        E_p = _primal_error(lin, du)
+        stalled = (E_0 <= 1e-6) & (E_0 >= 0.9 * c.kkt_prev) & (E_p <= tol)
+        converged = (E_0 <= tol) | stalled
+        filt = jnp.where(fresh, jnp.inf, c.filter)  # IPOPT resets the filter with mu
+        tau = jnp.maximum(ip.tau_min, 1.0 - barrier)
+        rho = penalty(barrier)
+
+        cd = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, ip.hessian != "gauss-newton")
+        dbounds = None if bounds is None else (bounds[0] - c.U, bounds[1] - c.U)
+        second = None if second_fn is None else (second_fn, curvature_points(problem, c.X, c.U, t0))
+        bp = backward_pass(cd, c.reg, bounds=dbounds, second_order=second, qp=options.qp)
+
+        theta0, phi0 = _merit(c.cost, lin.g, lin.h, lin.gf, lin.hf, du.s, du.sf, barrier, du, rho)
+        theta_max = 1e4 * jnp.maximum(1.0, theta0)
+
+        def trial(alpha):
+            Xn, Un, Jn = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0)
+            dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, dbounds)
+            v = constraint_values(problem, Xn, Un, params, t0)
+            Gdz, Gdzf = _mv(lin.G, dz), _mv(lin.Gf, dzf)
+            s = du.s - alpha * _primal_residual(lin.g, du.s) - Gdz
+            sf = du.sf - alpha * _primal_residual(lin.gf, du.sf) - Gdzf
+            y = du.y + (alpha * _centring(lin.g, du.s, du.y, barrier) + du.y * Gdz) / du.s
+            yf = du.yf + (alpha * _centring(lin.gf, du.sf, du.yf, barrier) + du.yf * Gdzf) / du.sf
+            y, yf = jnp.maximum(y, (1 - tau) * du.y), jnp.maximum(yf, (1 - tau) * du.yf)
+            # IPOPT's safeguard: keep s y within a factor kappa_sigma of mu.
+            ks = 1e10
+            y = jnp.clip(y, barrier / (ks * s), ks * barrier / jnp.where(s > 0, s, 1.0))
+            yf = jnp.clip(yf, barrier / (ks * sf), ks * barrier / jnp.where(sf > 0, sf, 1.0))
+            lam = du.lam + rho * (alpha * _round_off_zero(lin.h) + _mv(lin.C, dz))
+            lamf = du.lamf + rho * (alpha * _round_off_zero(lin.hf) + _mv(lin.Cf, dzf))
+            inside = jnp.all(s >= (1 - tau) * du.s) & jnp.all(sf >= (1 - tau) * du.sf)
+            s_safe = jnp.where(s > 0, s, 1.0)
+            sf_safe = jnp.where(sf > 0, sf, 1.0)
+            theta, phi = _merit(Jn, v.inequality, v.equality, v.final_inequality, v.final_equality, s_safe,
+                                sf_safe, barrier, du, rho)
+            finite = jnp.isfinite(theta) & jnp.isfinite(phi) & jnp.all(jnp.isfinite(Xn))
+            for a in (y, yf, lam, lamf):
+                finite = finite & jnp.all(jnp.isfinite(a))
+            gamma_t, gamma_p = 1e-5, 1e-5
+            better = (theta <= (1 - gamma_t) * theta0) | (phi <= phi0 - gamma_p * theta0)
+            not_dominated = jnp.all((theta < filt[:, 0]) | (phi < filt[:, 1]))
+            ok = inside & finite & better & not_dominated & (theta <= theta_max)
+            return ok, (Xn, Un, Jn, _Duals(s, y, lam, sf, yf, lamf), theta, phi)
+
+        oks, outs = jax.vmap(trial)(alphas)
+        i = jnp.argmax(oks)
+        found = oks[i] & bp.ok
+        pick = jax.tree.map(lambda a: a[i], outs)
+        Xn, Un, Jn, dn, theta, phi = pick
+        accepted = found & ~converged
+        # the filter takes the current point after a step that did not decrease phi
+        add = accepted & (phi > phi0 - 1e-5 * theta0)
+        entry = jnp.stack([(1 - 1e-5) * theta0, phi0 - 1e-5 * theta0])
+        filt = jnp.where(add, filt.at[c.filter_at % _FILTER].set(entry), filt)
+        filter_at = c.filter_at + add.astype(jnp.int32)
+
+        reg_up, delta_up = _increase_mu(c.reg, c.delta, options)
+        reg_down, delta_down = _decrease_mu(c.reg, c.delta, options)
+        reg = jnp.where(accepted, reg_down, reg_up)
+        delta = jnp.where(accepted, delta_down, delta_up)
+        too_regularized = ~converged & ~accepted & (reg > options.mu_max)
+        iteration = jnp.where(converged, c.iteration, c.iteration + 1)
+        status = jnp.where(converged, Status.CONVERGED, c.status)
+        status = jnp.where(too_regularized, Status.REGULARIZATION_LIMIT, status).astype(jnp.int32)
+        done = converged | too_regularized | (iteration >= options.max_iterations)
+        h = c.history
+        j = jnp.minimum(c.iteration, options.max_iterations - 1)
+        record = ~converged
+        history = History(
+            cost=h.cost.at[j].set(jnp.where(record, jnp.where(accepted, Jn, c.cost), h.cost[j])),
+            mu=h.mu.at[j].set(jnp.where(record, c.reg, h.mu[j])),
+            alpha=h.alpha.at[j].set(jnp.where(record & accepted, alphas[i], h.alpha[j])),
+            expected_reduction=h.expected_reduction.at[j].set(
+                jnp.where(record, -(alphas[i] * bp.dV1 + alphas[i] ** 2 * bp.dV2), h.expected_reduction[j])),
+            actual_reduction=h.actual_reduction.at[j].set(
+                jnp.where(record & accepted, c.cost - Jn, h.actual_reduction[j])),
+            accepted=h.accepted.at[j].set(jnp.where(record, accepted, h.accepted[j])),
+        )
+        sel = lambda a, b: jax.tree.map(lambda u, v: jnp.where(accepted, u, v), a, b)  # noqa: E731
+        return _Carry(
+            X=sel(Xn, c.X), U=sel(Un, c.U), cost=sel(Jn, c.cost), duals=sel(dn, du), derivs=derivs, lin=lin,
+            stale=accepted, K=jnp.where(bp.ok, bp.K, c.K), k=jnp.where(bp.ok, bp.k, c.k), barrier=barrier,
+            reg=jnp.where(converged, c.reg, reg), delta=jnp.where(converged, c.delta, delta), filter=filt,
+            filter_at=filter_at, updates=updates, kkt=E_0,
+            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev), iteration=iteration, status=status, done=done,
+            history=history)
+
+    c = jax.lax.while_loop(lambda c: ~c.done, body, init)
+    vals = constraint_values(problem, c.X, c.U, params, t0)
+    violation = max_violation(vals)
+    status = jnp.where((c.status != Status.CONVERGED) & (c.status != Status.NONFINITE) & (violation > ip.tol),
+                       Status.CONSTRAINT_VIOLATION, c.status).astype(jnp.int32)
+    du = c.duals
+    mult = Multipliers(du.y, du.lam, du.yf, du.lamf)
+    slacks = Multipliers(du.s, jnp.zeros_like(du.lam), du.sf, jnp.zeros_like(du.lamf))
+    rho = penalty(c.barrier)
+    pen = Multipliers(jnp.zeros_like(du.y), jnp.full_like(du.lam, rho), jnp.zeros_like(du.yf),
+                      jnp.full_like(du.lamf, rho))
+    info = ConstraintInfo(violation=violation, multipliers=mult, penalties=pen, outer_iterations=c.updates,
+                          inner_iterations=c.iteration, slacks=slacks, barrier=c.barrier, kkt_error=c.kkt)
+    return Solution(X=c.X, U=c.U, K=c.K, k=c.k, cost=trajectory_cost(problem, c.X, c.U, params, t0),
+                    iterations=c.iteration, converged=status == Status.CONVERGED, status=status, mu=c.reg,
+                    history=c.history, constraints=info, gap=jnp.zeros((), dtype))
+
+
+def ip_multipliers_for_tangent(sol: Solution) -> Solution:
+    """`sol` with the duals of the inequalities that complementarity calls inactive (y <= s)
+    set to zero, so that `_kkt.constrained_tangent` holds exactly the active set."""
+    info = sol.constraints
+    assert info is not None and info.slacks is not None
+    m, s = info.multipliers, info.slacks
+    mult = m._replace(inequality=jnp.where(m.inequality > s.inequality, m.inequality, 0.0),
+                      final_inequality=jnp.where(m.final_inequality > s.final_inequality, m.final_inequality, 0.0))
+    return sol._replace(constraints=info._replace(multipliers=mult))
