@@ -234,9 +234,14 @@ def _primal_error(lin: _Linearized, du: _Duals):
     return jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts]))
 
 
-def _kkt_errors(d, lin, du: _Duals, barrier):
-    """(E_mu, E_0): IPOPT's scaled KKT errors of the barrier problem and of the original."""
+def _kkt_errors(d, lin, du: _Duals, barrier, U=None, bounds=None):
+    """(E_mu, E_0): IPOPT's scaled KKT errors of the barrier problem and of the original.
+    With input `bounds`, a component on its bound counts only the part of its dual residual
+    that the bound's multiplier cannot take (the projected gradient)."""
     r_d = _costate_residual(d, lin, du)
+    if bounds is not None:
+        r_d = jnp.where((U <= bounds[0]) & (r_d > 0), 0.0, r_d)
+        r_d = jnp.where((U >= bounds[1]) & (r_d < 0), 0.0, r_d)
     parts_p = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf]
     dtype = r_d.dtype
     one = jnp.zeros((1,), dtype)
@@ -334,8 +339,11 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
                multipliers=None, penalties=None, active=None, barrier=None) -> Solution:
     """The interior-point iteration from (X, U) (a rollout). Traceable. `mu`: Tassa's starting
     regularization; `multipliers`, `penalties`: a warm start of the duals and of the slacks
-    (`Multipliers`-shaped; zero entries take the cold start's values); `barrier`: the
-    starting barrier weight (default `InteriorPointOptions.barrier_init`)."""
+    (`Multipliers`-shaped, as `ConstraintInfo.multipliers` and `.penalties` return them: the
+    slacks on the inequality rows of `penalties`; zero entries take the cold start's
+    values), and with both given the barrier starts from their mean complementarity,
+    clipped to [100 tol, barrier_init]; `barrier`: the starting barrier weight instead
+    (default `InteriorPointOptions.barrier_init`)."""
     ip = options.constraints
     assert isinstance(ip, InteriorPointOptions)
     if options.shooting == "multiple":
@@ -364,7 +372,16 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         return jnp.clip(ip.equality_penalty * ip.barrier_init / barrier, ip.equality_penalty, rho_max)
     mu0 = jnp.asarray(ip.barrier_init if barrier is None else barrier, dtype)
     cost = trajectory_cost(problem, X, U, params, t0)
-    duals = initial_duals(problem, X, U, params, t0, mu0, multipliers, penalties)
+    slacks = None if penalties is None else penalties._replace(equality=penalties.equality * 0,
+                                                               final_equality=penalties.final_equality * 0)
+    duals = initial_duals(problem, X, U, params, t0, mu0, multipliers, slacks)
+    if barrier is None and multipliers is not None and penalties is not None:
+        # A warm start (an MPC step, `solve_from` with duals): mu from its complementarity,
+        # at least 100 tol and at most barrier_init.
+        sy = jnp.concatenate([(duals.s * duals.y).ravel(), duals.sf * duals.yf])
+        warm = jnp.any(jnp.concatenate([jnp.zeros((1,), bool)] + [(a > 0).ravel() for a in penalties]))
+        mean = jnp.sum(sy) / max(sy.shape[0], 1)
+        mu0 = jnp.where(warm, jnp.clip(mean, 100 * ip.tol, ip.barrier_init), mu0)
     ok0 = jnp.isfinite(cost) & jnp.all(jnp.isfinite(X))
     if start_ok is not None:
         ok0 = ok0 & start_ok
@@ -390,7 +407,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         du = c.duals
         # The barrier schedule (IPOPT's monotone rule), at most a few updates per iteration.
         barrier, updates = c.barrier, c.updates
-        E_mu, E_0 = _kkt_errors(derivs, lin, du, barrier)
+        E_mu, E_0 = _kkt_errors(derivs, lin, du, barrier, c.U, bounds)
         fresh = jnp.array(False)
         for _ in range(4):
             up = (E_mu <= ip.kappa_eps * barrier) & (barrier > barrier_min) & (E_0 > tol)
@@ -398,7 +415,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             barrier = jnp.where(up, new, barrier)
             updates = updates + up.astype(jnp.int32)
             fresh = fresh | up
-            E_mu = jnp.where(up, _kkt_errors(derivs, lin, du, barrier)[0], E_mu)
+            E_mu = jnp.where(up, _kkt_errors(derivs, lin, du, barrier, c.U, bounds)[0], E_mu)
         # IPOPT's "acceptable" exit, at its acceptable_tol (1e-6): the KKT error stalled
         # (no 10 % decrease in an iteration) with the constraints met to tol. Near an
         # active constraint y / s grows like 1 / mu, and the round-off of the condensed step
@@ -500,8 +517,9 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     mult = Multipliers(du.y, du.lam, du.yf, du.lamf)
     slacks = Multipliers(du.s, jnp.zeros_like(du.lam), du.sf, jnp.zeros_like(du.lamf))
     rho = penalty(c.barrier)
-    pen = Multipliers(jnp.zeros_like(du.y), jnp.full_like(du.lam, rho), jnp.zeros_like(du.yf),
-                      jnp.full_like(du.lamf, rho))
+    # `penalties` carries the slacks on the inequality rows: what MPC shifts and hands back
+    # as the next step's warm start (`ip_iterate`'s `penalties`).
+    pen = Multipliers(du.s, jnp.full_like(du.lam, rho), du.sf, jnp.full_like(du.lamf, rho))
     info = ConstraintInfo(violation=violation, multipliers=mult, penalties=pen, outer_iterations=c.updates,
                           inner_iterations=c.iteration, slacks=slacks, barrier=c.barrier, kkt_error=c.kkt)
     return Solution(X=c.X, U=c.U, K=c.K, k=c.k, cost=trajectory_cost(problem, c.X, c.U, params, t0),

@@ -206,8 +206,10 @@ class ConstraintInfo(NamedTuple):
             inequalities, |h| for equalities, of the returned (X, U).
         multipliers: `Multipliers` (inequality ones >= 0); the interior point's duals y
             (inequalities) and lam (equalities).
-        penalties: `Multipliers`-shaped penalties rho (the interior point: its equality
-            penalty on the equality rows, 0 on the inequality rows).
+        penalties: `Multipliers`-shaped penalties rho. The interior point: its equality
+            penalty rho on the equality rows and the slacks s on the inequality rows (so
+            that MPC, which carries `multipliers` and `penalties` to the next step shifted
+            like the plan, warm-starts duals and slacks).
         outer_iterations: Augmented Lagrangian: multiplier updates. Interior point: barrier
             updates.
         inner_iterations: Total iLQR iterations (all outer iterations; the interior point's
