@@ -1,17 +1,26 @@
-"""Constrained problems (docs/constraints.md): the adaptive augmented Lagrangian against the trajax-style
-schedule (one penalty, x10 after every outer iteration unconditionally, 5 outer iterations),
-in the same run: outer and inner iterations, final violation, cost and solve time.
+"""Constrained problems (docs/constraints.md).
 
-    python benchmarks/bench_constraints.py [--quick] [--out benchmarks/results/bench_constraints.json]
+    python benchmarks/bench_constraints.py [--quick] [--out bench_constraints.json]
+    python benchmarks/bench_constraints.py --schedules   # the augmented Lagrangian's schedules
+                                                         # (bench_constraints_schedules.json)
 
-Public API only. Every problem is float64; the violation is that of the returned inputs'
-own rollout.
+The default run: six problems, each solved from the same start by the interior point
+(`Options(constraints=InteriorPointOptions())`), today's default augmented Lagrangian
+(`ALOptions()`) and IPOPT (casadi's nlpsol, the NLP that casadi.Opti builds: the
+multiple-shooting transcription, variables X (n, N+1) and U (m, N), the dynamics as
+equalities, exact Hessians, ``tol=1e-10``), started from the rollout of the same U0. The
+problems are written once over a small operator shim (`_JNP`, `_CAS`), so that jilqr and
+IPOPT see the same functions. Iterations, cost, violation (of the returned inputs' own
+rollout) and warm wall time (median of round-robin calls, `jax.block_until_ready`; IPOPT's
+solver object is built once, outside the timing). Every problem is float64. Public API only.
+The ``--schedules`` run is the earlier study of the augmented Lagrangian's schedules.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Callable, NamedTuple
 
 import jax
 
@@ -19,10 +28,10 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _harness import write_result  # noqa: E402
+from _harness import round_robin, write_result  # noqa: E402
 
 import jilqr  # noqa: E402
-from jilqr.systems import acrobot, unicycle  # noqa: E402
+from jilqr.systems import acrobot, planar_quadrotor, unicycle  # noqa: E402
 
 # ----------------------------------------------------------------------------- problems
 
@@ -149,9 +158,10 @@ def run(quick: bool = False, repeat: int = 3):
     return rows
 
 
-def mpc_warm(steps: int = 15, al: jilqr.ALOptions | None = None):
+def mpc_warm(steps: int = 15, al: jilqr.ALOptions | jilqr.InteriorPointOptions | None = None):
     """Inner iLQR iterations per MPC step of the point mass (obstacle, input limits, exact
-    goal), multipliers and penalties carried and shifted between steps."""
+    goal), multipliers and penalties (the interior point: duals and slacks) carried and
+    shifted between steps."""
     params = {"obstacle": jnp.array([1.0, 0.15]), "radius": jnp.asarray(0.4), "goal": jnp.array([2.0, 0.3, 0.0, 0.0])}
     solver = jilqr.Options(tol=1e-8, max_iterations=200, constraints=al or jilqr.ALOptions())
     opts = jilqr.mpc.MPCOptions(solver=solver, max_steps=steps)
@@ -173,16 +183,332 @@ def table(rows) -> str:
     return "\n".join(lines)
 
 
+# ----------------------------------------------------------------------------- one set, three solvers
+
+
+class _JNP:
+    sin, cos, sqrt, cosh = jnp.sin, jnp.cos, jnp.sqrt, jnp.cosh
+
+    @staticmethod
+    def stack(xs):
+        return jnp.stack([jnp.asarray(x) for x in xs])
+
+
+class _CAS:
+    @staticmethod
+    def _ca():
+        import casadi  # noqa: PLC0415  (optional: the bench extra)
+
+        return casadi
+
+    sin = staticmethod(lambda x: _CAS._ca().sin(x))
+    cos = staticmethod(lambda x: _CAS._ca().cos(x))
+    sqrt = staticmethod(lambda x: _CAS._ca().sqrt(x))
+    cosh = staticmethod(lambda x: _CAS._ca().cosh(x))
+
+    @staticmethod
+    def stack(xs):
+        return _CAS._ca().vertcat(*xs)
+
+
+class Case(NamedTuple):
+    name: str
+    f: Callable  # (x, u, M) -> x_next
+    l: Callable  # noqa: E741  (x, u, M) -> stage cost
+    lf: Callable  # (x, M) -> final cost
+    g: Callable  # (x, u, M) -> stage inequalities <= 0
+    hf: Callable  # (x, M) -> final equalities
+    x0: np.ndarray
+    U0: np.ndarray
+    goal: np.ndarray  # x_N of the final equality: IPOPT's fallback start interpolates to it
+
+
+def _vec(M, xs):
+    return M.stack(list(xs))
+
+
+def _point_mass(obstacle, radius, u_max, goal, w_v):
+    def f(x, u, M):
+        return _vec(M, [x[0] + DT * x[2], x[1] + DT * x[3], x[2] + DT * u[0], x[3] + DT * u[1]])
+
+    def l(x, u, M):  # noqa: E741, E743
+        return 0.5 * DT * (u[0] * u[0] + u[1] * u[1]) + w_v * DT * (x[2] * x[2] + x[3] * x[3])
+
+    def lf(x, M):
+        return 0.0 * x[0]
+
+    def g(x, u, M):
+        d0, d1 = x[0] - obstacle[0], x[1] - obstacle[1]
+        return _vec(M, [radius**2 - d0 * d0 - d1 * d1, u[0] - u_max, u[1] - u_max, -u[0] - u_max, -u[1] - u_max])
+
+    def hf(x, M):
+        return _vec(M, [x[i] - goal[i] for i in range(4)])
+
+    return f, l, lf, g, hf
+
+
+def _unicycle(centers, radii, u_max, goal, w_x=0.0, w_u=0.5 * DT):
+    def f(x, u, M):
+        return _vec(M, [x[0] + DT * u[0] * M.cos(x[2]), x[1] + DT * u[0] * M.sin(x[2]), x[2] + DT * u[1]])
+
+    def l(x, u, M):  # noqa: E741, E743
+        e = [x[i] - goal[i] for i in range(3)]
+        return w_u * (u[0] * u[0] + u[1] * u[1]) + w_x * sum(v * v for v in e)
+
+    def lf(x, M):
+        return 0.0 * x[0]
+
+    def g(x, u, M):
+        obs = [r**2 - (x[0] - c[0]) ** 2 - (x[1] - c[1]) ** 2 for c, r in zip(centers, radii, strict=True)]
+        return _vec(M, obs + [u[0] - u_max[0], u[1] - u_max[1], -u[0] - u_max[0], -u[1] - u_max[1]])
+
+    def hf(x, M):
+        return _vec(M, [x[i] - goal[i] for i in range(3)])
+
+    return f, l, lf, g, hf
+
+
+def _acrobot(x_des, q2_max=2.5):
+    p = acrobot.default_params(jnp.float64)
+    m, c = p.model, p.cost
+    I1, I2, m1, m2, l1, lc1, lc2, grav, dt = (float(v) for v in (m.I1, m.I2, m.m1, m.m2, m.l1, m.lc1, m.lc2, m.g,
+                                                                  m.dt))
+    a1 = I1 + m1 * lc1**2 + I2 + m2 * (l1**2 + lc2**2)
+    a2, a3 = m2 * l1 * lc2, I2 + m2 * lc2**2
+    a4, a5 = grav * (m1 * lc1 + m2 * l1), grav * m2 * lc2
+    W = [float(v) for v in c.W]
+    alpha, ws, wu, wf = float(c.alpha), float(c.state_weight), float(c.input_weight), float(c.final_weight)
+    xd = [float(v) for v in x_des]
+
+    def f(x, u, M):  # the acrobot's explicit Euler step (jilqr.systems.acrobot.dynamics)
+        q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
+        s2, c2 = M.sin(q2), M.cos(q2)
+        m11, m12, m22 = a1 + 2 * a2 * c2, a3 + a2 * c2, a3
+        r1 = a2 * s2 * dq2 * (2 * dq1 + dq2) - a4 * M.sin(q1) - a5 * M.sin(q1 + q2)
+        r2 = u[0] - a2 * s2 * dq1 * dq1 - a5 * M.sin(q1 + q2)
+        det = m11 * m22 - m12 * m12
+        return _vec(M, [q1 + dt * dq1, q2 + dt * dq2, dq1 + dt * (m22 * r1 - m12 * r2) / det,
+                        dq2 + dt * (-m12 * r1 + m11 * r2) / det])
+
+    def smooth_abs(x, M):  # on the unwrapped error (the wrap is the identity near the goal)
+        e = [x[i] - xd[i] for i in range(4)]
+        return M.sqrt(sum(W[i] * e[i] * e[i] for i in range(4)) + alpha**2) - alpha
+
+    def l(x, u, M):  # noqa: E741, E743
+        return ws * smooth_abs(x, M) + wu * alpha**2 * (M.cosh(u[0] / alpha) - 1.0)
+
+    def lf(x, M):
+        return wf * smooth_abs(x, M)
+
+    def g(x, u, M):
+        return _vec(M, [x[1] - q2_max, -x[1] - q2_max])
+
+    def hf(x, M):
+        return _vec(M, [x[i] - xd[i] for i in range(4)])
+
+    return f, l, lf, g, hf
+
+
+def _planar_quadrotor(goal, obstacle, radius, tilt, N):
+    q = planar_quadrotor.default_params(jnp.float64).model
+    mass, J, L, grav, dt = (float(v) for v in (q.M, q.J, q.L, q.g, q.dt))
+    hover = 0.5 * mass * grav
+    u_max = 2.0 * hover
+
+    def ode(x, u, M):
+        total = u[0] + u[1]
+        return [x[3], x[4], x[5], -total * M.sin(x[2]) / mass, total * M.cos(x[2]) / mass - grav,
+                L * (u[1] - u[0]) / J]
+
+    def f(x, u, M):  # RK4, as jilqr.systems.planar_quadrotor.dynamics
+        def add(a, b, h):
+            return [a[i] + h * b[i] for i in range(6)]
+
+        xs = [x[i] for i in range(6)]
+        k1 = ode(xs, u, M)
+        k2 = ode(add(xs, k1, 0.5 * dt), u, M)
+        k3 = ode(add(xs, k2, 0.5 * dt), u, M)
+        k4 = ode(add(xs, k3, dt), u, M)
+        return _vec(M, [xs[i] + dt / 6.0 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(6)])
+
+    def l(x, u, M):  # noqa: E741, E743
+        du0, du1 = u[0] - hover, u[1] - hover
+        return dt * (0.5 * (du0 * du0 + du1 * du1) + 0.5 * x[2] * x[2] + 0.05 * (x[5] * x[5]))
+
+    def lf(x, M):
+        return 0.0 * x[0]
+
+    def g(x, u, M):
+        d0, d1 = x[0] - obstacle[0], x[1] - obstacle[1]
+        return _vec(M, [radius**2 - d0 * d0 - d1 * d1, x[2] - tilt, -x[2] - tilt, u[0] - u_max, u[1] - u_max,
+                        -u[0], -u[1]])
+
+    def hf(x, M):
+        return _vec(M, [x[i] - goal[i] for i in range(6)])
+
+    return f, l, lf, g, hf, hover
+
+
+def method_cases() -> list[Case]:
+    out = []
+    f, l, lf, g, hf = _point_mass((1.0, 0.15), 0.4, 3.0, (2.0, 0.3, 0.0, 0.0), 0.05)
+    out.append(Case("point mass, obstacle + input limits + x_N = goal (N=25, docs)", f, l, lf, g, hf, np.zeros(4),
+                    np.zeros((25, 2)), np.array([2.0, 0.3, 0.0, 0.0])))
+    f, l, lf, g, hf = _unicycle(((1.0, 0.1), (2.0, -0.2)), (0.35, 0.3), (1.5, 3.0), (3.0, 0.0, 0.0))
+    out.append(Case("unicycle, 2 obstacles + input limits + x_N = goal (N=40, docs)", f, l, lf, g, hf,
+                    np.zeros(3), np.zeros((40, 2)), np.array([3.0, 0.0, 0.0])))
+    N = 150
+    params = acrobot.default_params(jnp.float64)
+    U_ref = 3.0 * jnp.sin(jnp.linspace(0.0, 6.0, N))[:, None]
+    X_ref, _ = jilqr.rollout(acrobot.SMOOTH_ABS, acrobot.x0(jnp.float64), U_ref, params)
+    f, l, lf, g, hf = _acrobot(np.asarray(X_ref[-1]))
+    out.append(Case(f"acrobot, abs(q2) <= 2.5 + x_N = x_goal (N={N}, docs)", f, l, lf, g, hf, np.zeros(4),
+                    np.zeros((N, 1)), np.asarray(X_ref[-1])))
+    # A peer-style unicycle (trajax-like: tracking cost, one obstacle near the straight line,
+    # input limits as stage inequalities, the goal as a final equality).
+    f, l, lf, g, hf = _unicycle(((1.0, 1.1),), (0.5,), (2.0, 2.0), (2.0, 2.0, np.pi / 2), w_x=0.5, w_u=0.05)
+    out.append(Case("peer-style unicycle, obstacle + input limits + x_N = goal (N=25)", f, l, lf, g, hf,
+                    np.zeros(3), np.zeros((25, 2)), np.array([2.0, 2.0, np.pi / 2])))
+    f, l, lf, g, hf = _point_mass((1.0, 0.0), 0.5, 2.0, (2.0, 0.0, 0.0, 0.0), 0.0)
+    U0 = np.zeros((25, 2))
+    U0[:12, 1], U0[12:24, 1] = 1.0, -1.0  # started above the disc
+    out.append(Case("2D point mass around a disc, input limits + x_N = goal (N=25, from above)", f, l, lf, g, hf,
+                    np.zeros(4), U0, np.array([2.0, 0.0, 0.0, 0.0])))
+    Nq = 60
+    f, l, lf, g, hf, hover = _planar_quadrotor((2.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, 0.1), 0.3, 0.5, Nq)
+    out.append(Case(f"planar quadrotor, tilt <= 0.5 + obstacle + thrust limits + x_N = goal (N={Nq})", f, l, lf, g,
+                    hf, np.zeros(6), np.full((Nq, 2), hover), np.array([2.0, 0.0, 0.0, 0.0, 0.0, 0.0])))
+    return out
+
+
+def jilqr_problem(case: Case) -> jilqr.Problem:
+    M = _JNP
+    return jilqr.Problem(lambda x, u, p: case.f(x, u, M), lambda x, u, p: case.l(x, u, M),
+                         lambda x, p: case.lf(x, M), inequality=lambda x, u, p: case.g(x, u, M),
+                         final_equality=lambda x, p: case.hf(x, M))
+
+
+def ipopt_solver(case: Case):
+    """(solve(w0) -> (w, iterations, status), w0, w0_interpolated, unpack): IPOPT on the
+    multiple-shooting NLP; w0 from the rollout of U0, w0_interpolated with the states
+    interpolated linearly from x0 to the goal (REFERENCES.md: IPOPT fails from poor starts)."""
+    import casadi as ca  # noqa: PLC0415  (optional: the bench extra)
+
+    M = _CAS
+    N, m = case.U0.shape
+    n = case.x0.shape[0]
+    X = ca.SX.sym("X", n, N + 1)
+    U = ca.SX.sym("U", m, N)
+    J = 0
+    eq, ineq = [X[:, 0] - case.x0], []
+    for i in range(N):
+        J = J + case.l(X[:, i], U[:, i], M)
+        eq.append(X[:, i + 1] - case.f(X[:, i], U[:, i], M))
+        ineq.append(case.g(X[:, i], U[:, i], M))
+    J = J + case.lf(X[:, N], M)
+    eq.append(case.hf(X[:, N], M))
+    geq, gin = ca.vertcat(*eq), ca.vertcat(*ineq)
+    w = ca.vertcat(ca.vec(X), ca.vec(U))
+    nlp = {"x": w, "f": J, "g": ca.vertcat(geq, gin)}
+    solver = ca.nlpsol("ipopt", "ipopt", nlp, {"print_time": False, "ipopt": {
+        "tol": 1e-10, "print_level": 0, "hessian_approximation": "exact", "max_iter": 3000}})
+    lbg = np.concatenate([np.zeros(geq.shape[0]), np.full(gin.shape[0], -np.inf)])
+    ubg = np.zeros(geq.shape[0] + gin.shape[0])
+    X0 = np.asarray(jilqr.rollout(jilqr_problem(case), jnp.asarray(case.x0), jnp.asarray(case.U0), None)[0])
+    w0 = np.concatenate([X0.ravel(), case.U0.ravel()])  # vec(X) of the (n, N+1) matrix = rows of X0
+    t = np.linspace(0.0, 1.0, N + 1)[:, None]
+    X_line = (1 - t) * case.x0[None, :] + t * case.goal[None, :]
+    w0_line = np.concatenate([X_line.ravel(), case.U0.ravel()])
+
+    def solve(w0):
+        r = solver(x0=w0, lbg=lbg, ubg=ubg)
+        st = solver.stats()
+        return np.asarray(r["x"]).ravel(), int(st["iter_count"]), st["return_status"]
+
+    def unpack(wv):
+        Xs = wv[: n * (N + 1)].reshape(N + 1, n)
+        Us = wv[n * (N + 1):].reshape(N, m)
+        return Xs, Us
+
+    return solve, w0, w0_line, unpack
+
+
+def _violation_and_cost(problem, x0, U):
+    X, cost = jilqr.rollout(problem, x0, U, None)
+    v = jilqr.constraint_values(problem, X, U, None)
+    parts = [np.maximum(np.asarray(v.inequality).ravel(), 0), np.abs(np.asarray(v.final_equality))]
+    return float(max([0.0] + [p.max() for p in parts if p.size])), float(cost)
+
+
+METHODS = {"interior point": jilqr.Options(constraints=jilqr.InteriorPointOptions()),
+           "ALOptions()": jilqr.Options(tol=1e-8, constraints=jilqr.ALOptions())}
+
+
+def run_methods(quick: bool = False, rounds: int = 5):
+    rows = []
+    cases = method_cases()
+    if quick:
+        cases = cases[:2]
+    for case in cases:
+        problem = jilqr_problem(case)
+        x0, U0 = jnp.asarray(case.x0), jnp.asarray(case.U0)
+        candidates = {}
+        for label, opts in METHODS.items():
+            candidates[label] = (lambda opts: lambda: jilqr.solve(problem, x0, U0, None, opts).U)(opts)
+        solve_ip, w0, w0_line, unpack = ipopt_solver(case)
+        first_status = solve_ip(w0)[2]
+        start = "rollout" if first_status == "Solve_Succeeded" else "interpolated"
+        w_start = w0 if start == "rollout" else w0_line
+        candidates["IPOPT"] = lambda: solve_ip(w_start)[0]
+        rr = round_robin(candidates, rounds=rounds)
+        ref = None
+        for label in candidates:
+            if label == "IPOPT":
+                wv, iters, status = solve_ip(w_start)
+                Xs, Us = unpack(wv)
+                viol, cost = _violation_and_cost(problem, x0, jnp.asarray(Us))
+                row = {"status": status, "iterations": iters, "start": start, "status_from_rollout": first_status}
+                ref = cost
+            else:
+                sol = jilqr.solve(problem, x0, U0, None, METHODS[label])
+                viol, cost = _violation_and_cost(problem, x0, sol.U)
+                row = {"status": jilqr.Status.name_of(sol.status), "iterations": int(sol.iterations)}
+            rows.append({"problem": case.name, "method": label, **row, "violation": viol, "cost": cost,
+                         "solve_s": rr.median[label]})
+        for r in rows[-3:]:
+            r["ipopt_cost"] = ref
+            r["cost_rel_ipopt"] = abs(r["cost"] - ref) / max(abs(ref), 1e-12)
+            print(r, flush=True)
+    return rows
+
+
+def methods_table(rows) -> str:
+    lines = ["| problem | method | status | iterations | cost | rel. to IPOPT | violation | solve (ms) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        method = r["method"] + (" (interpolated start)" if r.get("start") == "interpolated" else "")
+        lines.append(f"| {r['problem']} | {method} | {r['status']} | {r['iterations']} | {r['cost']:.7g} | "
+                     f"{r['cost_rel_ipopt']:.1e} | {r['violation']:.1e} | {1e3 * r['solve_s']:.1f} |")
+    return "\n".join(lines)
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="bench_constraints.json",
-                    help="a file name (written into benchmarks/results/) or a path (default: %(default)s)")
+    ap.add_argument("--out", default=None, help="a file name (written into benchmarks/results/) or a path "
+                    "(default: bench_constraints.json, with --schedules bench_constraints_schedules.json)")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--schedules", action="store_true", help="the augmented Lagrangian's schedule study instead")
     args = ap.parse_args()
-    rows = run(args.quick)
-    mpc = {"adaptive": mpc_warm(), "lean": mpc_warm(al=jilqr.ALOptions.lean())}
-    write_result(args.out, {"rows": rows, "mpc": mpc})
-    print(table(rows))
+    if args.schedules:
+        rows = run(args.quick)
+        mpc = {"adaptive": mpc_warm(), "lean": mpc_warm(al=jilqr.ALOptions.lean())}
+        write_result(args.out or "bench_constraints_schedules.json", {"rows": rows, "mpc": mpc})
+        print(table(rows))
+        return
+    rows = run_methods(args.quick)
+    mpc = {"interior point": mpc_warm(al=jilqr.InteriorPointOptions()), "ALOptions()": mpc_warm()}
+    write_result(args.out or "bench_constraints.json", {"methods": rows, "mpc": mpc})
+    print(methods_table(rows))
 
 
 if __name__ == "__main__":
