@@ -52,7 +52,8 @@ composed with the retraction at dz = 0, as `_derivatives` does for the costs).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -109,6 +110,7 @@ class _Carry(NamedTuple):
     updates: jax.Array  # barrier updates so far
     kkt: jax.Array  # E_0 of the current point
     kkt_prev: jax.Array  # E_0 of the point before the last accepted step
+    gauss_newton: jax.Array  # the curvature's backward pass failed in this barrier phase
     iteration: jax.Array
     status: jax.Array
     done: jax.Array
@@ -335,6 +337,77 @@ def initial_duals(problem: Problem, X, U, params, t0, barrier, multipliers=None,
     return _Duals(s, y, lam, sf, yf, lamf)
 
 
+class _BoundedParams(NamedTuple):
+    params: Any
+    t0: jax.Array
+    lower: jax.Array  # (N, m), finite (a free component gets -1 below u)
+    upper: jax.Array
+
+
+@functools.lru_cache(maxsize=None)
+def _with_bound_rows(problem: Problem) -> Problem:
+    """`problem` with the input bounds as 2 m more stage inequalities (lower - u, u - upper),
+    time-varying with params `_BoundedParams`. Cached, so that jit caches hit.
+
+    Why: the box QP's clamped steps are not the Newton step of the KKT system, and with
+    active bounds the iteration cycled (tests/test_interior_point.py's disc at |u| <= 2.2:
+    200 iterations against 24 with the limits written as inequalities)."""
+
+    def call(fun, *a, P):  # a = (x, u, t) or (x, t)
+        return fun(*a, P.params) if problem.time_varying else fun(*a[:-1], P.params)
+
+    def ineq(x, u, t, P: _BoundedParams):
+        i = t - P.t0
+        rows = jnp.concatenate([P.lower[i] - u, u - P.upper[i]])
+        if problem.inequality is None:
+            return rows
+        return jnp.concatenate([jnp.asarray(call(problem.inequality, x, u, t, P=P), rows.dtype), rows])
+
+    def stage_fn(fun):
+        return None if fun is None else (lambda x, u, t, P: call(fun, x, u, t, P=P))
+
+    def final_fn(fun):
+        return None if fun is None else (lambda x, t, P: call(fun, x, t, P=P))
+
+    return Problem(lambda x, u, t, P: problem.f(x, u, t, P.params), lambda x, u, t, P: problem.l(x, u, t, P.params),
+                   lambda x, t, P: problem.lf(x, t, P.params), time_varying=True, inequality=ineq,
+                   equality=stage_fn(problem.equality), final_inequality=final_fn(problem.final_inequality),
+                   final_equality=final_fn(problem.final_equality), state=problem.state,
+                   derivatives=problem.derivatives)
+
+
+def _bounded(problem, X, U, params, options, bounds, t0, multipliers, penalties, kw) -> Solution:
+    """`ip_iterate` with `bounds` as inequality rows (`_with_bound_rows`); the bound rows'
+    duals and slacks are dropped from the returned `ConstraintInfo`. The inputs stay
+    strictly inside (by about mu / y); `ip_tangent` holds those within 1e-6 of a bound."""
+    lower, upper = bounds
+    m = U.shape[1]
+    # a free component gets a far row (slack about 1e10, dual mu / 1e10: no weight)
+    lo = jnp.where(jnp.isfinite(lower), lower, -1e10).astype(U.dtype)
+    hi = jnp.where(jnp.isfinite(upper), upper, 1e10).astype(U.dtype)
+    t0 = jnp.asarray(t0, jnp.int32)
+    wide = _with_bound_rows(problem)
+
+    def widen(mult, fill):
+        if mult is None:
+            return None
+        rows = jnp.full(mult.inequality.shape[:1] + (2 * m,), fill, mult.inequality.dtype)
+        return mult._replace(inequality=jnp.concatenate([mult.inequality, rows], axis=1))
+
+    P = _BoundedParams(params, t0, lo, hi)
+    sol = ip_iterate(wide, X, U, P, options, bounds=None, t0=t0, multipliers=widen(multipliers, 0.0),
+                     penalties=widen(penalties, 0.0), **kw)
+    info = sol.constraints
+    assert info is not None and info.slacks is not None
+    p = info.multipliers.inequality.shape[1] - 2 * m
+    def narrow(mm):
+        return mm._replace(inequality=mm.inequality[:, :p])
+
+    info = info._replace(multipliers=narrow(info.multipliers), penalties=narrow(info.penalties),
+                         slacks=narrow(info.slacks))
+    return sol._replace(constraints=info)
+
+
 def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_ok=None, bounds=None, t0=0,
                multipliers=None, penalties=None, active=None, barrier=None) -> Solution:
     """The interior-point iteration from (X, U) (a rollout). Traceable. `mu`: Tassa's starting
@@ -346,6 +419,9 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     (default `InteriorPointOptions.barrier_init`)."""
     ip = options.constraints
     assert isinstance(ip, InteriorPointOptions)
+    if bounds is not None:
+        return _bounded(problem, X, U, params, options, bounds, t0, multipliers, penalties,
+                        {"mu": mu, "start_ok": start_ok, "active": active, "barrier": barrier})
     if options.shooting == "multiple":
         raise NotImplementedError(
             "jilqr: InteriorPointOptions does not support Options(shooting='multiple') yet (the slack "
@@ -394,7 +470,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         K=jnp.zeros((N, m, nt), dtype), k=jnp.zeros((N, m), dtype), barrier=mu0, reg=reg0,
         delta=jnp.asarray(1.0, dtype), filter=jnp.full((_FILTER, 2), jnp.inf, dtype),
         filter_at=jnp.asarray(0, jnp.int32), updates=jnp.asarray(0, jnp.int32),
-        kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype), iteration=jnp.asarray(0, jnp.int32),
+        kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype), gauss_newton=jnp.array(False),
+        iteration=jnp.asarray(0, jnp.int32),
         status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
         done=~ok0 if active is None else ~ok0 | ~active, history=History.empty(options.max_iterations, dtype))
     alphas = jnp.asarray(options.alphas, dtype)
@@ -427,10 +504,25 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         tau = jnp.maximum(ip.tau_min, 1.0 - barrier)
         rho = penalty(barrier)
 
-        cd = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, ip.hessian != "gauss-newton")
         dbounds = None if bounds is None else (bounds[0] - c.U, bounds[1] - c.U)
         second = None if second_fn is None else (second_fn, curvature_points(problem, c.X, c.U, t0))
-        bp = backward_pass(cd, c.reg, bounds=dbounds, second_order=second, qp=options.qp)
+        # The constraints' (and with "exact" the dynamics') curvature, and the Gauss-Newton
+        # terms alone where that backward pass fails (an indefinite stage near a concave
+        # obstacle): Tassa's regularization then rises only where neither is positive definite.
+        cd_gn = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, False)
+        gn_phase = jnp.array(True)
+        if ip.hessian == "gauss-newton":
+            bp = backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp)
+        else:
+            cd = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, True)
+            # Gauss-Newton for the rest of the barrier phase once the curvature's pass failed
+            gn_phase = c.gauss_newton & ~fresh
+            cd = jax.tree.map(lambda a, b: jnp.where(gn_phase, a, b), cd_gn, cd)
+            bp = backward_pass(cd, c.reg, bounds=dbounds, second_order=second, qp=options.qp)
+            curv_failed = ~bp.ok & ~gn_phase
+            bp = jax.lax.cond(curv_failed, lambda: backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp),
+                              lambda: bp)
+            gn_phase = gn_phase | curv_failed
 
         theta0, phi0 = _merit(c.cost, lin.g, lin.h, lin.gf, lin.hf, du.s, du.sf, barrier, du, rho)
         theta_max = 1e4 * jnp.maximum(1.0, theta0)
@@ -505,8 +597,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             stale=accepted, K=jnp.where(bp.ok, bp.K, c.K), k=jnp.where(bp.ok, bp.k, c.k), barrier=barrier,
             reg=jnp.where(converged, c.reg, reg), delta=jnp.where(converged, c.delta, delta), filter=filt,
             filter_at=filter_at, updates=updates, kkt=E_0,
-            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev), iteration=iteration, status=status, done=done,
-            history=history)
+            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev), gauss_newton=gn_phase, iteration=iteration,
+            status=status, done=done, history=history)
 
     c = jax.lax.while_loop(lambda c: ~c.done, body, init)
     vals = constraint_values(problem, c.X, c.U, params, t0)
@@ -525,6 +617,19 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     return Solution(X=c.X, U=c.U, K=c.K, k=c.k, cost=trajectory_cost(problem, c.X, c.U, params, t0),
                     iterations=c.iteration, converged=status == Status.CONVERGED, status=status, mu=c.reg,
                     history=c.history, constraints=info, gap=jnp.zeros((), dtype))
+
+
+def ip_tangent_point(sol: Solution, bounds) -> Solution:
+    """`sol` as `_kkt.constrained_tangent` should see it: the duals of the inequalities that
+    complementarity calls inactive (y <= s) set to zero, and inputs within 1e-6 (relative)
+    of a bound put on it, so that the tangent holds exactly the active set."""
+    sol = ip_multipliers_for_tangent(sol)
+    if bounds is None:
+        return sol
+    lower, upper = bounds
+    near_lo = jnp.isfinite(lower) & (sol.U - lower <= 1e-6 * (1 + jnp.abs(lower)))
+    near_hi = jnp.isfinite(upper) & (upper - sol.U <= 1e-6 * (1 + jnp.abs(upper)))
+    return sol._replace(U=jnp.where(near_lo, lower, jnp.where(near_hi, upper, sol.U)))
 
 
 def ip_multipliers_for_tangent(sol: Solution) -> Solution:

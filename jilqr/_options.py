@@ -228,14 +228,19 @@ class InteriorPointOptions:
             1 / sqrt(eps) (6.7e7 in float64). The fixed point is the exact KKT point for any
             rho; rho sets how far each multiplier step goes (the multipliers' error
             contracts by about 1 / (1 + rho sigma) per iteration).
-        hessian: The stage Hessian. ``"gauss-newton"`` (default): the costs' Hessians, the
-            slacks' ``G^T (y / s) G`` and the equalities' ``rho C^T C``, without the
-            constraints' or the dynamics' second derivatives. ``"constraints"``: plus the
-            constraints' second derivatives times their multipliers. ``"exact"``: plus the
-            dynamics' times the costates (as ``Options(hessian="exact")``). Measured
-            (benchmarks/bench_constraints.py's first three problems): the exact and the
-            constraints' curvature make the stage Hessian indefinite near the obstacles
-            and the unicycle stops at the iteration cap; Gauss-Newton converges on all three.
+        hessian: The stage Hessian. ``"constraints"`` (default): the costs' Hessians, the
+            slacks' ``G^T (y / s) G``, the equalities' ``rho C^T C`` and the constraints'
+            second derivatives times their multipliers, without the dynamics' second
+            derivatives; in an iteration where that backward pass fails (an indefinite stage
+            near a concave obstacle) the Gauss-Newton terms alone are used instead.
+            ``"gauss-newton"``: always without the constraints' second derivatives.
+            ``"exact"``: ``"constraints"`` plus the dynamics' second derivatives times the
+            costates (as ``Options(hessian="exact")``), with the same fallback. Measured
+            (benchmarks/bench_constraints.py, iterations on its six problems):
+            ``"gauss-newton"`` 58, 133, 13, 35, 25, 37; ``"constraints"`` 40, 113, 13, 32,
+            21, 31, each at IPOPT's minimum; ``"exact"`` 40, 93, 13, 27, 21, 28, but the
+            two-obstacle unicycle then ends in another local minimum and each iteration
+            costs the dynamics' Hessians.
 
     Raises:
         ValueError: A value out of range or an unknown `hessian`.
@@ -248,7 +253,7 @@ class InteriorPointOptions:
     theta_mu: float = 1.5
     tau_min: float = 0.99
     equality_penalty: float = 10.0
-    hessian: str = "gauss-newton"
+    hessian: str = "constraints"
 
     def __post_init__(self):
         if self.hessian not in ("gauss-newton", "constraints", "exact"):

@@ -19,7 +19,7 @@ import numpy as np
 from . import _bounds
 from ._adjoint import AbstractAdjoint, ImplicitAdjoint, implicit_solution
 from ._augmented_lagrangian import al_iterate
-from ._interior_point import ip_iterate, ip_multipliers_for_tangent
+from ._interior_point import ip_iterate, ip_tangent_point
 from ._iterate import iterate
 from ._kkt import constrained_tangent, unconstrained_tangent
 from ._options import InteriorPointOptions, Options
@@ -57,9 +57,10 @@ def _interior(problem, X, U, params, options, *, fixed_iterations=False, **kw):
     return ip_iterate(problem, X, U, params, options, **kw)
 
 
-def _interior_tangent(problem, sol, *args, **kw):
+def _interior_tangent(problem, sol, x0, params, x0_dot, params_dot, bounds=None, bounds_dot=None, t0=0):
     """`constrained_tangent` with the active set that complementarity gives (y > s)."""
-    return constrained_tangent(problem, ip_multipliers_for_tangent(sol), *args, **kw)
+    return constrained_tangent(problem, ip_tangent_point(sol, bounds), x0, params, x0_dot, params_dot, bounds,
+                               bounds_dot, t0)
 
 
 def _method(problem: Problem, options: Options) -> _Method:

@@ -246,6 +246,16 @@ def test_bounds_equal_input_inequalities(pm_solution):
     assert sb2.status_name == "converged", sb2.message
     assert float(jnp.max(jnp.abs(sb2.U))) <= 2.2 + 1e-12 and float(sb2.constraints.violation) <= 1e-8
     assert float(jnp.max(jnp.abs(sb2.U))) >= 2.2 - 1e-6
+    # d cost / d goal with the bounds active (held by the tangent) against central differences
+    tight = IP.replace(constraints=jilqr.InteriorPointOptions(tol=1e-10))
+
+    def cost(gx):
+        p = {**params, "goal": params["goal"].at[0].set(gx)}
+        return jilqr.solve(PM_DISC, X0_PM, pm_start(), p, tight, bounds=(-2.2, 2.2)).cost
+
+    g, h = float(jax.grad(cost)(1.5)), 1e-5
+    fd = (float(cost(1.5 + h)) - float(cost(1.5 - h))) / (2 * h)
+    assert abs(g - fd) <= 1e-4 * max(1.0, abs(fd)), (g, fd)
 
 
 def test_vmap_matches_single_solves():
