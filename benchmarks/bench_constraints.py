@@ -444,7 +444,7 @@ METHODS = {"interior point": jilqr.Options(constraints=jilqr.InteriorPointOption
            "ALOptions()": jilqr.Options(tol=1e-8, constraints=jilqr.ALOptions())}
 
 
-def run_methods(quick: bool = False, rounds: int = 5):
+def run_methods(quick: bool = False, rounds: int = 9):
     rows = []
     cases = method_cases()
     if quick:
@@ -460,7 +460,7 @@ def run_methods(quick: bool = False, rounds: int = 5):
         start = "rollout" if first_status == "Solve_Succeeded" else "interpolated"
         w_start = w0 if start == "rollout" else w0_line
         candidates["IPOPT"] = lambda: solve_ip(w_start)[0]
-        rr = round_robin(candidates, rounds=rounds)
+        rr = round_robin(candidates, rounds=rounds)  # interleaved: the same machine load for all three
         ref = None
         for label in candidates:
             if label == "IPOPT":

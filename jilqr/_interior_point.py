@@ -24,6 +24,9 @@ and eliminates (ds, dy, dlam) stage by stage: with Sigma = Y S^-1,
     L~ = l_z + G^T (y + (Y g + mu) / s) + C^T (lam + rho h),
     H~ = l_zz + sum_j y_j g_j,zz + sum_k (lam + rho h)_k h_k,zz + G^T Sigma G + rho C^T C,
 
+(rho C^T C and the multiplier step below are the equalities' primal-dual augmented
+Lagrangian: C dz - dlam / rho = -h, with rho = 10 * 0.1 / mu, at most 1e6 in float64),
+
 which are the stage cost terms fed to the one Riccati stage kernel (`_riccati.stage`, via
 `_backward_pass.backward_pass`); the final ones go into V_N likewise. The forward pass rolls
 out du = alpha k + K dx (every alpha of `Options.alphas` in parallel with `vmap`, as
@@ -45,6 +48,13 @@ within one iteration while the test holds. The solve converges when E_0 <= tol. 
 residual comes from the costates of the current trajectory (a backward scan of
 lam_i = l_x + G_x^T y + C_x^T lam + f_x^T lam_{i+1}), so it is the KKT residual of the
 original problem, independent of the condensation.
+
+The stage Hessian (`InteriorPointOptions.hessian`, default ``"constraints"``) includes the
+constraints' second derivatives times their multipliers; where that backward pass fails
+(an indefinite stage near a concave obstacle) the Gauss-Newton terms alone are used for the
+rest of the barrier phase. Input `bounds` become 2 m more stage inequalities of the same
+iteration (`_with_bound_rows`), not the box QP: its clamped steps are not the Newton step of
+the KKT system, and with active bounds the iteration cycled.
 
 On a state manifold every Jacobian is taken in the tangent space (the constraint functions
 composed with the retraction at dz = 0, as `_derivatives` does for the costs).
@@ -236,10 +246,11 @@ def _primal_error(lin: _Linearized, du: _Duals):
     return jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts]))
 
 
-def _kkt_errors(d, lin, du: _Duals, barrier, U=None, bounds=None):
-    """(E_mu, E_0): IPOPT's scaled KKT errors of the barrier problem and of the original.
-    With input `bounds`, a component on its bound counts only the part of its dual residual
-    that the bound's multiplier cannot take (the projected gradient)."""
+def _kkt_errors(d, lin, du: _Duals, U=None, bounds=None):
+    """``E(mu)``: IPOPT's scaled KKT error of the barrier problem of weight mu (E(0): of the
+    original problem); the dual and primal parts are computed once, here. With input
+    `bounds`, a component on its bound counts only the part of its dual residual that the
+    bound's multiplier cannot take (the projected gradient)."""
     r_d = _costate_residual(d, lin, du)
     if bounds is not None:
         r_d = jnp.where((U <= bounds[0]) & (r_d > 0), 0.0, r_d)
@@ -258,9 +269,12 @@ def _kkt_errors(d, lin, du: _Duals, barrier, U=None, bounds=None):
     E_d = jnp.max(jnp.concatenate([one, jnp.abs(r_d).ravel()])) / s_d
     sy = jnp.concatenate([one, (du.s * du.y).ravel(), du.sf * du.yf])
     mask = jnp.concatenate([jnp.zeros((1,), bool), jnp.ones((sy.shape[0] - 1,), bool)])
-    E_c = jnp.max(jnp.where(mask, jnp.abs(sy - barrier), 0.0)) / s_c
-    E_c0 = jnp.max(jnp.where(mask, jnp.abs(sy), 0.0)) / s_c
-    return jnp.maximum(jnp.maximum(E_d, E_p), E_c), jnp.maximum(jnp.maximum(E_d, E_p), E_c0)
+    E_dp = jnp.maximum(E_d, E_p)
+
+    def error(barrier):
+        return jnp.maximum(E_dp, jnp.max(jnp.where(mask, jnp.abs(sy - barrier), 0.0)) / s_c)
+
+    return error
 
 
 def _primal_residual(g, s):
@@ -484,7 +498,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         du = c.duals
         # The barrier schedule (IPOPT's monotone rule), at most a few updates per iteration.
         barrier, updates = c.barrier, c.updates
-        E_mu, E_0 = _kkt_errors(derivs, lin, du, barrier, c.U, bounds)
+        kkt_error = _kkt_errors(derivs, lin, du, c.U, bounds)
+        E_mu, E_0 = kkt_error(barrier), kkt_error(0.0)
         fresh = jnp.array(False)
         for _ in range(4):
             up = (E_mu <= ip.kappa_eps * barrier) & (barrier > barrier_min) & (E_0 > tol)
@@ -492,7 +507,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             barrier = jnp.where(up, new, barrier)
             updates = updates + up.astype(jnp.int32)
             fresh = fresh | up
-            E_mu = jnp.where(up, _kkt_errors(derivs, lin, du, barrier, c.U, bounds)[0], E_mu)
+            E_mu = jnp.where(up, kkt_error(barrier), E_mu)
         # IPOPT's "acceptable" exit, at its acceptable_tol (1e-6): the KKT error stalled
         # (no 10 % decrease in an iteration) with the constraints met to tol. Near an
         # active constraint y / s grows like 1 / mu, and the round-off of the condensed step
@@ -557,10 +572,21 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             ok = inside & finite & better & not_dominated & (theta <= theta_max)
             return ok, (Xn, Un, Jn, _Duals(s, y, lam, sf, yf, lamf), theta, phi)
 
-        oks, outs = jax.vmap(trial)(alphas)
-        i = jnp.argmax(oks)
-        found = oks[i] & bp.ok
-        pick = jax.tree.map(lambda a: a[i], outs)
+        # Staged, as Options(line_search="staged"): the full step first, and the parallel
+        # search (vmap) over the other step sizes only where it is rejected (near the
+        # solution almost never). Under vmap the cond becomes a select: the parallel search.
+        ok1, out1 = trial(alphas[0])
+
+        def rest():
+            oks, outs = jax.vmap(trial)(alphas[1:])
+            j = jnp.argmax(oks)
+            return oks[j], jax.tree.map(lambda a: a[j], outs), j + 1
+
+        if len(options.alphas) > 1:
+            ok_any, pick, i = jax.lax.cond(ok1, lambda: (ok1, out1, jnp.asarray(0)), rest)
+        else:
+            ok_any, pick, i = ok1, out1, jnp.asarray(0)
+        found = ok_any & bp.ok
         Xn, Un, Jn, dn, theta, phi = pick
         accepted = found & ~converged
         # the filter takes the current point after a step that did not decrease phi

@@ -232,12 +232,13 @@ class InteriorPointOptions:
             slacks' ``G^T (y / s) G``, the equalities' ``rho C^T C`` and the constraints'
             second derivatives times their multipliers, without the dynamics' second
             derivatives; in an iteration where that backward pass fails (an indefinite stage
-            near a concave obstacle) the Gauss-Newton terms alone are used instead.
+            near a concave obstacle) the Gauss-Newton terms alone are used for the rest of
+            the barrier phase.
             ``"gauss-newton"``: always without the constraints' second derivatives.
             ``"exact"``: ``"constraints"`` plus the dynamics' second derivatives times the
             costates (as ``Options(hessian="exact")``), with the same fallback. Measured
             (benchmarks/bench_constraints.py, iterations on its six problems):
-            ``"gauss-newton"`` 58, 133, 13, 35, 25, 37; ``"constraints"`` 40, 113, 13, 32,
+            ``"gauss-newton"`` 58, 133, 13, 35, 25, 37; ``"constraints"`` 36, 106, 13, 32,
             21, 31, each at IPOPT's minimum; ``"exact"`` 40, 93, 13, 27, 21, 28, but the
             two-obstacle unicycle then ends in another local minimum and each iteration
             costs the dynamics' Hessians.
