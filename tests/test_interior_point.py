@@ -286,6 +286,11 @@ def test_mpc_warm_starts_duals_and_slacks():
     assert np.all(it[1:] < it[0]), it
     # the carried slacks are the solve's (positive on the inequality rows)
     assert float(jnp.min(res.state.penalties.inequality)) > 0
+    # solve_from a converged plan (cold duals) comes back to the same optimum
+    sol = jilqr.solve(PM, X0_PM, pm_start(), params, IP)
+    again = jilqr.solve_from(PM, sol.X, sol.U, params, IP)
+    assert again.status_name == "converged", again.message
+    assert abs(float(again.cost) - float(sol.cost)) <= 1e-7 * float(sol.cost)
 
 
 # ----------------------------------------------------------------------------- manifolds
