@@ -1,4 +1,4 @@
-"""The rigid-body backend (`jilqr.mujoco._rigid`) on a 7-DoF Panda arm, against pinocchio.
+"""The rigid-body backend (`jilqr.mujoco.RigidBackend`) on a 7-DoF Panda arm, against pinocchio.
 
 The arm is the Franka Panda of example-robot-data (the URDF of the `bench` extra's
 `example-robot-data`), fingers locked by pinocchio's `buildReducedModel`, written to an MJCF
@@ -47,7 +47,7 @@ import mujoco
 import numpy as np
 from _harness import compiled, round_robin, timeit, write_result
 
-from jilqr.mujoco._rigid import RigidBackend
+from jilqr.mujoco import RigidBackend
 
 STAGES = 100
 

@@ -242,6 +242,12 @@ SECTIONS: tuple[Section, ...] = (
     Section("MuJoCo C as the plant", "mujoco_c_plant.json", "mujoco_c_plant.py",
             ("--out", "benchmarks/results/mujoco_c_plant.json"), render=_section_of("bench_mjx", "plant_section"),
             needs="mujoco"),
+    Section("Rigid-body backend: the Panda's dynamics derivatives", "bench_rigid.json", "bench_rigid.py",
+            about="qacc and its Jacobians over 100 stages of the Panda arm (example-robot-data's URDF): the rigid "
+                  "backend's variants against pinocchio's computeABADerivatives in a Python loop.",
+            needs="mujoco"),
+    Section("Robots against Crocoddyl", "bench_robots.json", "bench_robots.py", render=_section_of("bench_robots"),
+            needs="mujoco"),
 )
 
 

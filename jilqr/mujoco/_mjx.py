@@ -3,7 +3,9 @@ included) and forward kinematics, for any model that MJX compiles."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 import dataclasses
 import warnings
 from typing import Any, NamedTuple
@@ -16,7 +18,9 @@ from ._source import ModelError
 
 try:
     import mujoco
-    from mujoco import mjx
+
+    with contextlib.redirect_stdout(io.StringIO()):  # MJX prints that its optional Warp backend is missing
+        from mujoco import mjx
 except ImportError:  # the optional extra is not installed: `jilqr.mujoco.load` says so
     mujoco = None  # type: ignore[assignment]
     mjx = None  # type: ignore[assignment]
