@@ -280,10 +280,11 @@ def test_solve_and_swingup_a_model_file(tmp_path, capsys):
     err = float(re.search(r"goal error\s+([0-9.e-]+)", out).group(1))
     assert err < 0.01
     js = tmp_path / "run.json"
-    cli.main(["swingup", *task, "--max-steps", "5", "--json", str(js), "--out", str(tmp_path), "--quiet"])
+    cli.main(["swingup", *task, "--max-steps", "5", "--json", str(js), "--out", str(tmp_path), "--quiet",
+              "--animate"])
     summary = json.loads(js.read_text())
     assert KEYS <= set(summary) and summary["system"] == "reacher.xml"
-    assert all((tmp_path / f).exists() for f in FIGURES)
+    assert all((tmp_path / f).exists() for f in (*FIGURES, "swingup.gif"))
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -626,3 +626,43 @@ def test_mujoco_c_plant_in_a_short_closed_loop_and_not_under_vmap():
         np.testing.assert_allclose(np.concatenate([data.qpos, data.qvel]), np.asarray(r.log.x[i + 1]), atol=1e-12)
     with pytest.raises(NotImplementedError, match="MuJoCoPlant is not batched"):
         jax.vmap(lambda x: plant.dynamics(x, jnp.zeros(1)))(jnp.zeros((2, 4)))
+
+
+IMPLICITFAST = """
+<mujoco model="servo_arm">
+  <option timestep="0.01" integrator="implicitfast"/>
+  <worldbody>
+    <body name="upper">
+      <joint name="shoulder" type="hinge" axis="0 1 0" damping="0.3" armature="0.02"/>
+      <geom type="capsule" fromto="0 0 0 0.4 0 0" size="0.03" mass="1" contype="0" conaffinity="0"/>
+      <body name="lower" pos="0.4 0 0">
+        <joint name="elbow" type="hinge" axis="0 1 0" damping="0.1" stiffness="2" springref="0.3"/>
+        <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.02" mass="0.5" contype="0" conaffinity="0"/>
+        <body name="slider" pos="0.3 0 0">
+          <joint name="slide" type="slide" axis="1 0 0" damping="1"/>
+          <geom type="sphere" size="0.04" mass="0.2" contype="0" conaffinity="0"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="shoulder" gear="2" ctrlrange="-5 5"/>
+    <position joint="elbow" kp="20" kv="3"/>
+    <velocity joint="slide" kv="4"/>
+  </actuator>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_implicitfast_with_servos_steps_like_mj_step(backend):
+    """implicitfast (damping and the servos' velocity gains in the implicit velocity step),
+    with armature, a spring, a position and a velocity servo: 100 steps against mj_step."""
+    model = jm.load(IMPLICITFAST, backend=backend)
+    assert model.integrator == "implicitfast"
+    m = model.mj_model
+    d = random_state(m, np.random.default_rng(7))
+    x0 = np.concatenate([d.qpos, d.qvel])
+    U = np.random.default_rng(8).uniform(-1, 1, (100, m.nu))
+    X = np.asarray(_rollout(model)(jnp.asarray(x0), jnp.asarray(U)))
+    np.testing.assert_allclose(X, _mj_rollout(m, d, U), atol=1e-10, rtol=0)
