@@ -1,4 +1,4 @@
-"""Real robots against Crocoddyl (issue 39): the Franka Panda reach, side by side in one process.
+"""Real robots against Crocoddyl: the Franka Panda reach, side by side in one process.
 
 The robot: example-robot-data's ``panda.urdf`` (the `bench` extra), fingers locked at 0, on
 both sides:
@@ -115,9 +115,9 @@ def jilqr_panda(backend: str = "rigid"):
 def gauss_newton_square(residual):
     """``x -> 0.5 |residual(x)|²`` whose autodiff Hessian is the Gauss-Newton ``JᵀJ``.
 
-    The value and the gradient are exact; the tangent rule evaluates the residual's Jacobian
-    at ``stop_gradient(x)``, so a second (forward) derivative sees no ``∇²residual``: what
-    Crocoddyl's residual costs with a quadratic activation give.
+    The value and the gradient are exact; the tangent rule linearizes the residual at
+    ``stop_gradient(x)`` (one trace of the kinematics), so a second (forward) derivative sees
+    ``J`` but no ``∇²residual``: what Crocoddyl's residual costs with a quadratic activation give.
     """
 
     @jax.custom_jvp
@@ -128,9 +128,10 @@ def gauss_newton_square(residual):
     @half_square.defjvp
     def _jvp(primals, tangents):
         (x,), (dx,) = primals, tangents
-        r = residual(x)
-        _, J_dx = jax.jvp(residual, (jax.lax.stop_gradient(x),), (dx,))
-        return 0.5 * jnp.sum(r * r), jnp.sum(r * J_dx)
+        xs = jax.lax.stop_gradient(x)
+        r0, J = jax.linearize(residual, xs)
+        r = r0 + J(x - xs)  # the value r0, the derivative J
+        return 0.5 * jnp.sum(r0 * r0), jnp.sum(r * J(dx))
 
     return half_square
 
@@ -307,7 +308,8 @@ def model_checks(model, problems, pm, cproblem, fid, x0, seed=0):
         ours_a = (ours[7:] - v) / DT
         aba_err = max(aba_err, float(np.abs(ours_a - a).max()))
         pin.framesForwardKinematics(pm, pd, q)
-        hand_err = max(hand_err, float(np.abs(pd.oMf[fid].translation - np.asarray(model.body_position(x, HAND))).max()))
+        hand = np.asarray(model.body_position(x, HAND))
+        hand_err = max(hand_err, float(np.abs(pd.oMf[fid].translation - hand).max()))
         ours_l = float(p.l(jnp.asarray(x), jnp.asarray(u), 0, None))
         cost_err = max(cost_err, abs(ours_l - data.cost) / abs(data.cost))
     return {"step_max_abs": step_err, "qacc_vs_aba_max_abs": aba_err, "hand_max_abs": hand_err,
@@ -390,7 +392,6 @@ def humanoid(rounds: int, iterations: int = 10) -> dict:
     rng = np.random.default_rng(0)
     goal[7:model.nq] += 0.2 * rng.uniform(-1, 1, model.nq - 7)
     xg, x0j = jnp.asarray(goal), jnp.asarray(x0)
-    Hn = model.nq
 
     def running(x, u, p):
         dx = model.manifold.difference(xg, x) if hasattr(model.manifold, "difference") else x - xg
@@ -409,6 +410,7 @@ def humanoid(rounds: int, iterations: int = 10) -> dict:
     out["jilqr_first_call_s"] = time.perf_counter() - t
     out["jilqr_iterations"] = int(sol.iterations)
     out["jilqr_status"] = sol.status_name
+    out["jilqr_accepted"] = int(np.sum(np.asarray(sol.history.accepted)))
 
     def jilqr_call():
         t = time.perf_counter()
@@ -448,11 +450,21 @@ def humanoid(rounds: int, iterations: int = 10) -> dict:
         xs = cp.rollout(us)
         out["crocoddyl_nu"] = int(actuation.nu)
 
+        class Count(crocoddyl.CallbackAbstract):
+            def __init__(self):
+                crocoddyl.CallbackAbstract.__init__(self)
+                self.n = 0
+
+            def __call__(self, s):
+                self.n += 1
+
         def croc_call():
             s = crocoddyl.SolverDDP(cp)
+            count = Count()
+            s.setCallbacks([count])
             t = time.perf_counter()
             s.solve(list(xs), list(us), iterations, True)
-            return time.perf_counter() - t, int(s.iter)
+            return time.perf_counter() - t, count.n
 
         cands["crocoddyl"] = croc_call
     except Exception as e:  # pinocchio may not read the file
@@ -465,7 +477,7 @@ def humanoid(rounds: int, iterations: int = 10) -> dict:
         out["crocoddyl_ms_per_iteration"] = 1e3 * rr.median["crocoddyl"] / max(its, 1)
         out["per_iteration_ratio"] = out["jilqr_ms_per_iteration"] / out["crocoddyl_ms_per_iteration"]
     out["note"] = ("timing only: the two tasks are alike (state regulation, 100 stages) but not identical "
-                   "(pinocchio's free-flyer quaternion is (x, y, z, w), the goals differ); both solvers run "
+                   "(pinocchio's free-flyer quaternion is (x, y, z, w), the goals differ); both solvers run at most "
                    f"{iterations} iterations")
     return out
 
@@ -492,10 +504,13 @@ def panda(rounds: int) -> dict:
         rows[name] = {"side": "jilqr", "in_process_first_call_s": time.perf_counter() - t,
                       "iterations": int(sol.iterations), "cost": float(sol.cost), "status": sol.status_name,
                       "gap": float(sol.gap), "history": jilqr_history(sol),
+                      "rejected": int(sol.iterations) - int(np.sum(np.asarray(sol.history.accepted))),
+                      "max_mu": float(np.nanmax(np.asarray(sol.history.mu)[: int(sol.iterations)])),
                       "u_max_abs": float(np.abs(np.asarray(sol.U)).max())}
     for name, (cls, start) in c_cands.items():
         _, it, cost, ok, hist, us = crocoddyl_run(cproblem, cls, start, record=True)
         rows[name] = {"side": "crocoddyl", "iterations": len(hist), "solver_iter": it, "cost": cost,
+                      "rejected": None, "max_mu": max((e["reg"] for e in hist), default=None),
                       "status": "converged" if ok else "not converged", "history": hist,
                       "u_max_abs": float(np.abs(us).max()) if us.size else None}
 
@@ -532,7 +547,15 @@ def panda(rounds: int) -> dict:
             "cost_rel": j["cost_rel_to_fddp"],
         }
 
+    def history_match(jname, cname="Crocoddyl FDDP, state warm start"):
+        jc = rows[jname]["history"]["cost"]
+        cc = [e["cost"] for e in rows[cname]["history"]]
+        k = min(len(jc), len(cc))
+        return {"jilqr_row": jname, "crocoddyl_row": cname, "compared": k,
+                "max_rel_cost_difference": max(abs(a - b) / abs(b) for a, b in zip(jc[:k], cc[:k])) if k else None}
+
     result = {
+        "history_match": history_match("jilqr multiple, state warm start, free"),
         "model": {"nq": model.nq, "nv": model.nv, "nu": model.nu, "dt": model.dt, "integrator": model.integrator,
                   "backend": model.backend_name, "urdf_damping": damping.tolist(), "damping_used": 0.0,
                   "ctrl_bounds": [b.tolist() for b in bounds]},
@@ -608,7 +631,7 @@ def report_section(result) -> str:
     """The Panda section of RESULTS.md, from results/bench_robots.json."""
     task = result["task"]
     load = result.get("stamp", {}).get("load", {})
-    lines = ["## Real robots: the Panda reach against Crocoddyl (issue 39)", "",
+    lines = ["## Real robots: the Panda reach against Crocoddyl", "",
              f"`{result['command']}` (writes `benchmarks/results/bench_robots.json`), float64, the 2-core CPU"
              + (f" (1-minute load {load.get('start', 0):.1f} at the start, {load.get('end', 0):.1f} at the end)"
                 if load else "")
@@ -617,7 +640,8 @@ def report_section(result) -> str:
              f"example-robot-data's Panda URDF, fingers locked, N = {task['N']}, dt = {result['model']['dt']}, "
              "semi-implicit Euler, joint damping set to zero on both sides (Crocoddyl's free dynamics has none; the "
              f"URDF's is {result['model']['urdf_damping'][0]}). Costs as Crocoddyl writes them. jilqr: the rigid "
-             f"backend, `{task['jilqr_options']}`, `bounds=model.ctrl_bounds()` unless \"free\"; \"exact Hessian\" rows "
+             f"backend, `{task['jilqr_options']}`, `bounds=model.ctrl_bounds()` unless \"free\"; "
+             "\"exact Hessian\" rows "
              "write the hand cost plainly (autodiff Hessian with the kinematic curvature), the others with a "
              "Gauss-Newton custom_jvp (Crocoddyl's JᵀJ). Crocoddyl: " + task["crocoddyl"] + ". "
              "Iterations count backward passes with their line searches (jilqr's include rejected ones; "
@@ -625,11 +649,19 @@ def report_section(result) -> str:
              f"Models agree: one step {result['checks']['step_max_abs']:.1e}, hand position "
              f"{result['checks']['hand_max_abs']:.1e}, stage cost {result['checks']['stage_cost_max_rel']:.1e} "
              "(relative), at 10 random (x, u).", "",
-             "| candidate | status | iterations | cost | rel. to FDDP | ms/solve | ms/iteration |",
-             "|---|---|---:|---:|---:|---:|---:|"]
+             "| candidate | status | iterations | rejected | largest mu / reg | cost | rel. to FDDP | ms/solve "
+             "| ms/iteration |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    fmt = lambda v, f: "" if v is None else format(v, f)  # noqa: E731
     for name, r in result["rows"].items():
-        lines.append(f"| {name} | {r['status']} | {r['iterations']} | {r['cost']:.10g} | {r['cost_rel_to_fddp']:.1e} "
+        lines.append(f"| {name} | {r['status']} | {r['iterations']} | {fmt(r.get('rejected'), 'd')} | "
+                     f"{fmt(r.get('max_mu'), '.2g')} | {r['cost']:.10g} | {r['cost_rel_to_fddp']:.1e} "
                      f"| {r['solve_ms']:.1f} | {r['ms_per_iteration']:.2f} |")
+    hm = result.get("history_match")
+    if hm and hm.get("compared"):
+        lines += ["", f"Per-iteration costs of \"{hm['jilqr_row']}\" against \"{hm['crocoddyl_row']}\": "
+                  f"{hm['compared']} iterations compared, largest relative difference "
+                  f"{hm['max_rel_cost_difference']:.1e}."]
     lines += ["", "### Targets (jilqr multiple shooting from the state warm start against Crocoddyl FDDP)", "",
               "| jilqr row | per-iteration ratio (≤ 1.5) | per-solve ratio (≤ 2) | iterations / FDDP's "
               "(within 25 %) | cost rel. (≤ 1e-6) |", "|---|---:|---:|---:|---:|"]
@@ -657,13 +689,17 @@ def report_section(result) -> str:
         if "error" in h:
             lines.append(f"Not measured: {h['error']}")
         else:
-            lines.append(f"nq = {h['nq']}, nv = {h['nv']}, nu = {h['nu']}, {h['integrator']}, dt = {h['dt']}, "
-                         f"N = {N}, {h['iterations']} iterations each. jilqr {h['jilqr_ms_per_iteration']:.1f} "
-                         "ms/iteration (first call "
-                         f"{h['jilqr_first_call_s']:.0f} s)" + (
-                             f"; Crocoddyl DDP on pinocchio's MJCF model {h['crocoddyl_ms_per_iteration']:.2f} "
-                             f"ms/iteration; ratio {h['per_iteration_ratio']:.1f}." if "crocoddyl_ms_per_iteration"
-                             in h else f"; Crocoddyl not run: {h.get('crocoddyl_error')}.") + " " + h["note"] + ".")
+            text = (f"nq = {h['nq']}, nv = {h['nv']}, nu = {h['nu']}, {h['integrator']}, dt = {h['dt']}, N = {N}, "
+                    f"{h['iterations']} iterations at most each. jilqr {h['jilqr_ms_per_iteration']:.1f} ms/iteration "
+                    f"({h.get('jilqr_accepted', '?')} of {h['jilqr_iterations']} accepted; first call "
+                    f"{h['jilqr_first_call_s']:.0f} s)")
+            if "crocoddyl_ms_per_iteration" in h:
+                text += (f"; Crocoddyl DDP on pinocchio's MJCF model (nu = {h.get('crocoddyl_nu')}: every non-root "
+                         f"dof actuated) {h['crocoddyl_ms_per_iteration']:.2f} ms/iteration over "
+                         f"{h['crocoddyl_iterations']} iterations; ratio {h['per_iteration_ratio']:.1f}.")
+            else:
+                text += f"; Crocoddyl not run: {h.get('crocoddyl_error')}."
+            lines.append(text + " " + h["note"] + ".")
     lines.append("")
     return "\n".join(lines)
 

@@ -48,7 +48,7 @@ try:
 except ImportError:  # the optional extra is not installed: `load` says so
     mujoco = None  # type: ignore[assignment]
 
-BACKENDS = ("auto", "rigid", "mjx")
+_BACKENDS = ("auto", "rigid", "mjx")
 
 
 def load(source, *, backend: str = "auto", substeps: int = 1, meshes: bool = True,
@@ -95,8 +95,8 @@ def load(source, *, backend: str = "auto", substeps: int = 1, meshes: bool = Tru
     """
     if mujoco is None:
         raise ImportError("jilqr.mujoco needs MuJoCo: pip install 'jilqr[mujoco]'")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend not in _BACKENDS:
+        raise ValueError(f"backend must be one of {_BACKENDS}, got {backend!r}")
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
     c = compile_source(source, name=name, locked=locked, meshes=meshes, actuators=actuators,

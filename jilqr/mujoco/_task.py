@@ -50,13 +50,17 @@ def task_system(model: Model, *, site: str | None = None, body: str | None = Non
 
     Args:
         model: A `jilqr.mujoco.Model`.
-        site, body: The frame to bring to `target` (one of them).
+        site: The site to bring to `target` (or `body`).
+        body: The body to bring to `target` (or `site`).
         target: (3,) world position.
         goal_qpos: (nq,) goal configuration (zero velocities), instead of a reach.
         x0: (nq + nv,) initial state (default: ``model.state()``, the reference pose at rest).
         horizon: N of a solve, and of each MPC solve.
-        position_weight, final_position_weight, state_weight, velocity_weight,
-        control_weight: The cost weights above.
+        position_weight: The running position weight.
+        final_position_weight: The final position weight.
+        state_weight: The weight of the state's distance to x0.
+        velocity_weight: The final velocity weight.
+        control_weight: The control weight.
         goal_tol: The goal test's tolerance.
         mpc_steps: Closed-loop step budget (default 3 * horizon).
         name: The system's name (default: the model's).
