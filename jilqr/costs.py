@@ -1,10 +1,12 @@
-"""Reusable cost pieces: angle wrapping, smooth-abs, cosh input cost, quadratic.
+"""Reusable cost pieces: angle wrapping, smooth-abs, cosh input cost, quadratic, Gauss-Newton
+squares.
 
 These are plain JAX functions of arrays and know nothing about the solver.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
@@ -73,3 +75,39 @@ def quadratic_input(u):
         The scalar cost.
     """
     return jnp.sum(u * u)
+
+
+def gauss_newton(residual):
+    """``0.5 |residual(*args)|^2`` whose second derivatives are Gauss-Newton's ``J^T J``.
+
+    The value and the gradient are exact; the Hessian that the solver takes by autodiff
+    leaves out the residual's own curvature (``sum_i r_i * hessian(r_i)``), as Crocoddyl's
+    residual costs with a quadratic activation do. For a task-space error (a site's distance
+    to a target) that curvature is indefinite far from the target, and the solver spends
+    iterations regularizing it away: on the Panda reach of `benchmarks/bench_robots.py`, 33
+    iterations against 11.
+
+    Args:
+        residual: ``residual(*args) -> (k,)``, a function of arrays (for example
+            ``lambda x: model.site_position(x, "tip") - target``).
+
+    Returns:
+        ``cost(*args) -> scalar``, to use inside a running or final cost (multiply by a
+        weight there).
+    """
+
+    @jax.custom_jvp
+    def half_square(*args):
+        r = residual(*args)
+        return 0.5 * jnp.sum(r * r)
+
+    @half_square.defjvp
+    def _jvp(primals, tangents):
+        # linearize at a point the second derivative does not see: the tangent map J stays
+        # fixed, so differentiating this rule again gives J^T J
+        fixed = jax.lax.stop_gradient(primals)
+        r0, J = jax.linearize(residual, *fixed)
+        r = r0 + J(*[p - f for p, f in zip(primals, fixed, strict=True)])
+        return 0.5 * jnp.sum(r0 * r0), jnp.sum(r * J(*tangents))
+
+    return half_square

@@ -666,3 +666,32 @@ def test_implicitfast_with_servos_steps_like_mj_step(backend):
     U = np.random.default_rng(8).uniform(-1, 1, (100, m.nu))
     X = np.asarray(_rollout(model)(jnp.asarray(x0), jnp.asarray(U)))
     np.testing.assert_allclose(X, _mj_rollout(m, d, U), atol=1e-10, rtol=0)
+
+
+def test_gauss_newton_square_has_the_gauss_newton_hessian(free_body):
+    """`jilqr.costs.gauss_newton` of a site's distance to a target: the value and gradient
+    are the plain square's, the Hessian is J^T J with J from MuJoCo C's own Jacobian
+    (mj_jacSite, in the tangent space of the joints) and not the plain square's (which
+    carries the kinematics' curvature)."""
+    model = free_body
+    m = model.mj_model
+    d = random_state(m, np.random.default_rng(21))
+    mujoco.mj_forward(m, d)
+    x = jnp.asarray(np.concatenate([d.qpos, d.qvel]))
+    target = jnp.array([0.2, -0.1, 1.1])
+    M = model.manifold
+
+    def residual(dx):  # in the tangent space at x, where MuJoCo's Jacobians live
+        return model.site_position(M.retract(x, dx), "tip") - target
+
+    gn = jilqr.costs.gauss_newton(residual)
+    plain = lambda dx: 0.5 * jnp.sum(residual(dx) ** 2)  # noqa: E731
+    zero = jnp.zeros(M.tangent_dim)
+    jp = np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jp, None, mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tip"))
+    J = np.concatenate([jp, np.zeros((3, m.nv))], axis=1)  # positions move with the qpos tangent only
+    H = np.asarray(jax.jit(jax.hessian(gn))(zero))
+    np.testing.assert_allclose(H, J.T @ J, atol=1e-12)
+    assert np.abs(np.asarray(jax.jit(jax.hessian(plain))(zero)) - J.T @ J).max() > 1e-3
+    np.testing.assert_allclose(float(gn(zero)), float(plain(zero)), rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(jax.grad(gn)(zero)), np.asarray(jax.grad(plain)(zero)), atol=1e-14)
