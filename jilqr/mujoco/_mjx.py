@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import io
 import dataclasses
+import io
 import warnings
 from typing import Any, NamedTuple
 
