@@ -34,10 +34,8 @@ demo: $(STAMP)
 # persistent compilation cache for the run, shared by the workers and the subprocesses
 # (JILQR_TEST_CACHE=0 turns it off; tests/conftest.py). tests/conftest.py frees compiled
 # programs after each module: a worker that kept them all ran out of memory mappings
-# (vm.max_map_count) and XLA's compiler crashed it. If a worker still crashes,
-# tests/run_suite.py prints a banner on stderr naming its tests, counts it in the run's last
-# line ("run_suite: N crashed workers") and runs its tests again (two rounds at most); a test
-# that fails its assertions is never retried.
+# (vm.max_map_count) and XLA's compiler crashed it. A crashed worker fails the run (pytest-xdist
+# reports it): five full runs with a counting net crashed none, so nothing retries.
 JILQR_TEST_CACHE ?= run
 export JILQR_TEST_CACHE
 # XLA's elemental CPU emitters instead of its MLIR fusion emitters: 60 % of the compile time,
@@ -49,7 +47,7 @@ export JILQR_TEST_XLA
 JILQR_TEST_UNROLL ?= 1
 export JILQR_TEST_UNROLL
 test: $(STAMP)
-	PYTHONDONTWRITEBYTECODE= $(PY) tests/run_suite.py -q -m "not slow" -n 2 --dist loadfile
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q -m "not slow" -n 2 --dist loadfile
 
 # ruff (style, pyflakes, import order, bugbear, imports at top level outside cli/) and mypy,
 # both configured in pyproject.toml; zero findings on jilqr/.

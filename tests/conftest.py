@@ -34,8 +34,7 @@ compile counter.
   mappings** (`_release_compiled_programs`); below that, the next module reuses them. The
   worker crashes of earlier runs (``Segmentation fault`` or ``Aborted`` inside XLA's
   compiler, or inside the cache's (de)serialization, at different tests each run) were the
-  per-process limit on memory mappings: see the fixture. `make test` (tests/run_suite.py)
-  still runs the tests of a crashed worker again when crashes are the only failures.
+  per-process limit on memory mappings: see the fixture. A crash now fails the run.
 - **Hypothesis.** The ``ci`` profile (the default) is derandomized, so a failure in CI
   reproduces locally with the same examples, and prints the reproduction blob.
   ``HYPOTHESIS_PROFILE=dev`` draws fresh examples each run.
