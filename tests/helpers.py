@@ -3,7 +3,9 @@ acrobot model, a two-input unicycle, and reference rollouts / Riccati gains."""
 
 from __future__ import annotations
 
+import importlib.util
 import logging
+import os
 
 import jax
 import jax.numpy as jnp
@@ -363,3 +365,17 @@ def attitude_final_cost(x, p):
 
 
 ATTITUDE = jilqr.Problem(rigid_body, attitude_running_cost, attitude_final_cost, state=ATTITUDE_STATE)
+
+
+# ----------------------------------------------------------------------------- model files
+
+
+def package_asset(package, *parts):
+    """The path of a file shipped inside an installed package (gymnasium's and dm_control's
+    MJCF files); the test is skipped when the package is not installed."""
+    import pytest
+
+    spec = importlib.util.find_spec(package)
+    if spec is None:
+        pytest.skip(f"{package} is not installed")
+    return os.path.join(spec.submodule_search_locations[0], *parts)

@@ -5,7 +5,6 @@ and the hand-written cart-pole and acrobot equations. Plus the loader's rules (c
 locked joints, meshes, notes) and its errors. MJX compiles slowly on the CPU: its programs
 here are few and small."""
 
-import importlib.util
 import os
 import sysconfig
 
@@ -14,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import derivatives as jit_derivatives
+from helpers import package_asset
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -58,19 +58,12 @@ FREE_BODY = """
 """
 
 
-def _asset(package, *parts):
-    spec = importlib.util.find_spec(package)
-    if spec is None:
-        pytest.skip(f"{package} is not installed")
-    return os.path.join(spec.submodule_search_locations[0], *parts)
-
-
 def gym_asset(name):
-    return _asset("gymnasium", "envs", "mujoco", "assets", name)
+    return package_asset("gymnasium", "envs", "mujoco", "assets", name)
 
 
 def dm_asset(name):
-    return _asset("dm_control", "suite", name)
+    return package_asset("dm_control", "suite", name)
 
 
 ROBOTS = os.path.join(sysconfig.get_paths()["purelib"], "cmeel.prefix", "share", "example-robot-data", "robots")

@@ -10,7 +10,6 @@ every joint kind, gymnasium's reacher, inverted double pendulum and ant, dm_cont
 cartpole and humanoid.
 """
 
-import importlib.util
 import os
 
 import jax
@@ -18,6 +17,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from helpers import package_asset
 
 from jilqr.mujoco._rigid import Kinematics, RigidBackend, RigidParams, UnsupportedModel
 
@@ -59,19 +59,12 @@ HAND_XML = """
 """
 
 
-def _asset(package, *parts):
-    spec = importlib.util.find_spec(package)
-    if spec is None:
-        pytest.skip(f"{package} is not installed")
-    return os.path.join(spec.submodule_search_locations[0], *parts)
-
-
 def _load(name):
     if name == "hand":
         return mujoco.MjModel.from_xml_string(HAND_XML)
     if name in ("reacher", "inverted_double_pendulum", "ant"):
-        return mujoco.MjModel.from_xml_path(_asset("gymnasium", "envs", "mujoco", "assets", f"{name}.xml"))
-    spec = mujoco.MjSpec.from_file(_asset("dm_control", "suite", f"{name}.xml"))
+        return mujoco.MjModel.from_xml_path(package_asset("gymnasium", "envs", "mujoco", "assets", f"{name}.xml"))
+    spec = mujoco.MjSpec.from_file(package_asset("dm_control", "suite", f"{name}.xml"))
     spec.option.enableflags = 0  # dm_control's <flag energy>: no effect on the dynamics
     return spec.compile()
 

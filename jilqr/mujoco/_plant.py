@@ -104,7 +104,7 @@ class MuJoCoC:
         return mujoco_c(x, u)
 
 
-@jax.tree_util.register_pytree_node_class
+@jax.tree_util.register_pytree_node_class  # with Plant's flatten and unflatten
 class MuJoCoPlant(Plant):
     """MuJoCo C as the plant (``model.plant()``): pass it as ``plant=`` to `jilqr.mpc.step`,
     `jilqr.mpc.run` and their kin.
@@ -130,13 +130,3 @@ class MuJoCoPlant(Plant):
     @property
     def realtime_factor(self) -> float:
         return self.simulation.realtime_factor
-
-    def tree_flatten(self):
-        return (self.params,), self.dynamics
-
-    @classmethod
-    def tree_unflatten(cls, dynamics, children):
-        obj = object.__new__(cls)
-        object.__setattr__(obj, "dynamics", dynamics)
-        object.__setattr__(obj, "params", children[0])
-        return obj
