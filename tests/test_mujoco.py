@@ -96,8 +96,12 @@ def random_state(m, rng, scale=1.0):
     return d
 
 
-@pytest.fixture(scope="module", params=BACKENDS)
+@pytest.fixture(scope="module", params=[*BACKENDS, "mjx, its own kinematics"])
 def free_body(request):
+    if request.param == "mjx, its own kinematics":  # the task space through mjx.kinematics
+        import dataclasses
+
+        return dataclasses.replace(jm.load(FREE_BODY, backend="mjx"), kinematics_backend=None)
     return jm.load(FREE_BODY, backend=request.param)
 
 

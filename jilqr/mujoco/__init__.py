@@ -123,7 +123,13 @@ def load(source, *, backend: str = "auto", substeps: int = 1, meshes: bool = Tru
         shown = ", ".join(f"{a}-{b}" for a, b in pairs[:3]) + (" ..." if len(pairs) > 3 else "")
         notes.append(f"{len(pairs)} geom pairs can touch ({shown}): MJX's contact model is differentiated, and "
                      "its gradients are stiff at contact changes; disable contacts where the task allows")
-    return Model(c.name, m, be, int(substeps), tuple(notes), c.mimic)
+    kinematics = None
+    if isinstance(be, MJXBackend):  # the task space through the rigid tree where it can be built
+        try:
+            kinematics = RigidBackend.from_mjmodel(m)
+        except UnsupportedModel:
+            pass
+    return Model(c.name, m, be, int(substeps), tuple(notes), c.mimic, kinematics)
 
 
 def _backend(m, name: str, backend: str, pairs, notes: list[str]):

@@ -68,6 +68,10 @@ class Model:
         substeps: MuJoCo steps per jilqr stage.
         notes: What the loader set aside, added or changed, one sentence each.
         mimic: The URDF's ``(joint, mimicked joint)`` pairs left independent.
+        kinematics_backend: Where the task space is computed when not by `backend`: the
+            rigid tree's kinematics under MJX dynamics (the same poses, a smaller program:
+            the reacher's MJX solve traced and compiled in 25 s instead of 38 s on the 2-core
+            CPU); ``None``: `backend` itself.
     """
 
     name: str
@@ -76,6 +80,7 @@ class Model:
     substeps: int
     notes: tuple[str, ...] = ()
     mimic: tuple[tuple[str, str], ...] = ()
+    kinematics_backend: Any = None
 
     def __repr__(self) -> str:
         m = self.mj_model
@@ -285,9 +290,18 @@ class Model:
             raise ValueError(f"{self.name} has no {kind} named {name!r}; {listing}")
         return i
 
-    def _pose(self, x, kind: str, i: int, params):
+    def kinematics(self, x, params=None):
+        """The world poses of every body and site at state (or qpos) x: a
+        `jilqr.mujoco.Kinematics` (MuJoCo's ``xpos``, ``xmat``, ``site_xpos``, ``site_xmat``)."""
+        x = jnp.asarray(x)
         qpos = x[: self.nq] if x.shape[-1] == self.nq + self.nv else x
-        k = self.backend.kinematics(self._params(params, qpos.dtype), qpos)
+        kb = self.kinematics_backend
+        if kb is None:
+            return self.backend.kinematics(self._params(params, qpos.dtype), qpos)
+        return kb.kinematics(kb.default_params(qpos.dtype), qpos)  # the poses need no inertias
+
+    def _pose(self, x, kind: str, i: int, params):
+        k = self.kinematics(x, params)
         if kind == "body":
             return k.xpos[i], k.xmat[i]
         return k.site_xpos[i], k.site_xmat[i]

@@ -138,7 +138,7 @@ def task_system(model: Model, *, site: str | None = None, body: str | None = Non
     i, j = _drawing_plane(model, x0)
 
     def draw(ax, x, p, *, alpha=1.0, color=None):
-        xp = np.asarray(model.backend.kinematics(model.default_params(), jnp.asarray(x)[:nq]).xpos)
+        xp = np.asarray(model.kinematics(jnp.asarray(x)[:nq]).xpos)
         artists = []
         for b in kin_bodies:  # the kinematic tree, projected on the plane it moves in most
             a = parents[b]
@@ -172,14 +172,13 @@ def _drawing_plane(model: Model, x0) -> tuple[int, int]:
     m = model.mj_model
     rng = np.random.default_rng(0)
     spread = []
-    params = model.default_params()
     for _ in range(8):
         qpos = np.array(x0[: model.nq])
         for jnt in range(m.njnt):
             if m.jnt_type[jnt] in (2, 3):
                 lo, hi = m.jnt_range[jnt] if m.jnt_limited[jnt] else (-np.pi, np.pi)
                 qpos[m.jnt_qposadr[jnt]] = rng.uniform(lo, hi)
-        spread.append(np.asarray(model.backend.kinematics(params, jnp.asarray(qpos)).xpos))
+        spread.append(np.asarray(model.kinematics(jnp.asarray(qpos)).xpos))
     var = np.var(np.stack(spread), axis=(0, 1))
     i, j = sorted(np.argsort(var)[-2:].tolist())
     return int(i), int(j)
