@@ -47,11 +47,11 @@ import jilqr  # noqa: E402
 from jilqr.systems import acrobot  # noqa: E402
 
 # Where an older copy of the package kept what `kernel` compares: (module inside the
-# package, name), first match wins. Commits before the public `jilqr.parts` had
-# `derivatives` at the top level and `backward_pass` only in the module `_lqr`.
+# package, name), first match wins: `jilqr.parts`, or the top level of the commits before it.
+# Only public names: a copy older than both cannot be compared.
 OLD_API = {
     "derivatives": (("parts", "derivatives"), ("", "derivatives")),
-    "backward_pass": (("parts", "backward_pass"), ("", "backward_pass"), ("_lqr", "backward_pass")),
+    "backward_pass": (("parts", "backward_pass"), ("", "backward_pass")),
 }
 
 

@@ -103,28 +103,24 @@ def panda_models():
 
 
 def rnea_autodiff_qacc(backend):
-    """A `qacc` whose `custom_jvp` differentiates the RNEA residual by forward-mode autodiff of
-    the whole O(n) RNEA, kinematics included (the first-step variant measured against the
-    module's analytical tangents)."""
+    """A `qacc` whose `custom_jvp` differentiates the RNEA residual
+    ``rnea(q, v, a) + diag a - qfrc_passive - qfrc_actuator`` by forward-mode autodiff of the
+    whole O(n) RNEA, kinematics included (the first-step variant measured against the
+    module's analytical tangents), written with the backend's public functions."""
 
     @jax.custom_jvp
     def qacc(params, qpos, qvel, ctrl, diag):
-        return backend._qacc_plain(params, qpos, qvel, ctrl, diag)
+        return backend.qacc_autodiff(params, qpos, qvel, ctrl, diag)
 
     @qacc.defjvp
     def qacc_jvp(primals, tangents):
         params, qpos, qvel, ctrl, diag = primals
-        _, _, factor, a = backend._solve_parts(*primals)
+        factor = jnp.linalg.cholesky(backend.mass_matrix(params, qpos) + jnp.diag(diag))
+        a = jax.scipy.linalg.cho_solve((factor, True), backend.qfrc_smooth(params, qpos, qvel, ctrl))
 
         def residual(params, qpos, qvel, ctrl, diag):
-            frames = backend._frames(qpos)
-            inertia6 = backend._inertia6(params, frames)
-            return (
-                backend._rnea(frames.cdof, inertia6, qvel, a)
-                + (params.dof_armature + diag) * a
-                - backend._passive(params, qpos, qvel)
-                - backend._actuator(qpos, qvel, ctrl)
-            )
+            return (backend.rnea(params, qpos, qvel, a) + diag * a - backend.qfrc_passive(params, qpos, qvel)
+                    - backend.qfrc_actuator(params, qpos, qvel, ctrl))
 
         _, dres = jax.jvp(residual, primals, tangents)
         return a, -jax.scipy.linalg.cho_solve((factor, True), dres)

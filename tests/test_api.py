@@ -269,9 +269,34 @@ def test_benchmarks_use_the_public_api_only():
         with open(os.path.join(bench, f)) as fh:
             source = fh.read()
         names = private_jilqr_names(source) + re.findall(r"jilqr\._\w*", source)
+        names += [f".{n}" for n in sorted(set(re.findall(r"\.(_[a-z]\w*)\b", source)) & PRIVATE_MEMBERS)]
         if names:
             bad[f] = names
     assert not bad, f"benchmarks use private jilqr names: {bad}"
+
+
+def _private_members():
+    """The private attributes of the classes the package exports (a `RigidBackend`'s
+    ``_frames``, a `Problem`'s ``_check``...), which a benchmark could reach through an
+    instance; NamedTuple's own ``_replace`` and kin are public."""
+    import jilqr.mujoco
+
+    public_tuple = {"_replace", "_fields", "_asdict", "_make", "_field_defaults"}
+    members = set()
+    for module in (jilqr, jilqr.mpc, jilqr.sweep, jilqr.parts, jilqr.mujoco, jilqr.manifolds, jilqr.systems):
+        for name in dir(module):
+            obj = getattr(module, name)
+            if isinstance(obj, type) and obj.__module__.startswith("jilqr"):
+                members |= {a for a in dir(obj) if a.startswith("_") and not a.startswith("__")}
+    return members - public_tuple
+
+
+PRIVATE_MEMBERS = _private_members()
+
+
+def test_private_member_check_can_fail():
+    assert {"_frames", "_solve_parts", "_passive"} <= PRIVATE_MEMBERS
+    assert "_replace" not in PRIVATE_MEMBERS
 
 
 def test_public_exports_and_mpc_internals_are_private():

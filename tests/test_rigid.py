@@ -136,6 +136,7 @@ def test_dynamics_and_kinematics_equal_mujoco(name):
     mass = jax.jit(backend.mass_matrix)
     kin = jax.jit(backend.kinematics)
     jacobians = jax.jit(backend.site_jacobians)
+    forces = jax.jit(lambda p, q, v, u: (backend.qfrc_passive(p, q, v), backend.qfrc_actuator(p, q, v, u)))
     rng = np.random.default_rng(0)
     for _ in range(3):
         qpos, qvel, ctrl = _random_state(m, rng)
@@ -153,6 +154,9 @@ def test_dynamics_and_kinematics_equal_mujoco(name):
             np.testing.assert_allclose(jacp[i], ref_p, rtol=0, atol=1e-12)
             np.testing.assert_allclose(jacr[i], ref_r, rtol=0, atol=1e-12)
         np.testing.assert_allclose(qacc(params, qpos, qvel, ctrl), d.qacc, rtol=1e-12, atol=1e-10)
+        passive, actuator = forces(params, qpos, qvel, ctrl)
+        np.testing.assert_allclose(passive, d.qfrc_passive, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(actuator, d.qfrc_actuator, rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -855,6 +855,18 @@ class RigidBackend:
         frames = self._frames(qpos)
         return self._rnea(frames.cdof, self._inertia6(params, frames), qvel, qacc) + params.dof_armature * qacc
 
+    def qfrc_passive(self, params: RigidParams, qpos, qvel) -> jax.Array:
+        """MuJoCo's qfrc_passive (nv,): joint damping ``-damping * qvel`` and the hinge and
+        slide springs ``-stiffness (q - springref)``."""
+        params, qpos, qvel, _, _ = self._inputs(params, qpos, qvel, jnp.zeros(self.nu), None)
+        return self._passive(params, qpos, qvel)
+
+    def qfrc_actuator(self, params: RigidParams, qpos, qvel, ctrl) -> jax.Array:
+        """MuJoCo's qfrc_actuator (nv,): the actuators' forces (ctrl clamped to ctrlrange,
+        forcerange and the joints' actuatorfrcrange applied) through their gears."""
+        _, qpos, qvel, ctrl, _ = self._inputs(params, qpos, qvel, ctrl, None)
+        return self._actuator(qpos, qvel, ctrl)
+
     def qfrc_smooth(self, params: RigidParams, qpos, qvel, ctrl) -> jax.Array:
         """qfrc_passive - qfrc_bias + qfrc_actuator (nv,), MuJoCo's smooth force."""
         params, qpos, qvel, ctrl, _ = self._inputs(params, qpos, qvel, ctrl, None)
