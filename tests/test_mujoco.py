@@ -400,6 +400,12 @@ def test_sources_spec_and_mjmodel():
     a = jm.load(spec, backend="mjx")
     b = jm.load(mujoco.MjModel.from_xml_string(FREE_BODY), backend="mjx")
     assert a.nq == b.nq == 12 and b.name == "<MjModel>"
+    # a compiled model is copied: its energy flag is set aside in jilqr's copy, not in the caller's
+    src = mujoco.MjModel.from_xml_path(dm_asset("acrobot.xml"))
+    flags = int(src.opt.enableflags)
+    c = jm.load(src, timestep=0.02)
+    assert flags & int(mujoco.mjtEnableBit.mjENBL_ENERGY) and int(src.opt.enableflags) == flags
+    assert src.opt.timestep == 0.01 and c.dt == 0.02 and any("energy" in n for n in c.notes)
 
 
 def test_clear_errors(tmp_path):

@@ -21,7 +21,6 @@ Two dynamics backends sit behind the one `Model` (``load(..., backend=...)``):
 
 from __future__ import annotations
 
-import copy
 from typing import Any, Mapping, Sequence
 
 from ._mjx import MJXBackend
@@ -105,8 +104,7 @@ def load(source, *, backend: str = "auto", substeps: int = 1, meshes: bool = Tru
     if timestep is not None:
         if not timestep > 0:
             raise ValueError(f"timestep must be > 0, got {timestep!r}")
-        m = copy.copy(m) if c.kind == "mjmodel" else m  # never change the caller's MjModel
-        m.opt.timestep = float(timestep)
+        m.opt.timestep = float(timestep)  # the compiled model is jilqr's own copy
     if m.nu == 0:
         raise ModelError(f"jilqr.mujoco.load: the model {c.name} has no actuator: nothing to control (a URDF gets "
                          "motors with actuators='auto' or 'motors')")

@@ -306,7 +306,10 @@ class Model:
             return k.xpos[i], k.xmat[i]
         return k.site_xpos[i], k.site_xmat[i]
 
-    def _frame_jacobian(self, x, kind: str, name: str, params):
+    def _frame_motion(self, x, kind: str, name: str, params, directions):
+        """``(dp, w)``, (3, k) each: the frame's world velocity and angular velocity along each
+        of the k qvel directions (the columns of `directions`, (nv, k)): the Jacobian for the
+        identity, the velocity for qvel itself (one tangent, not nv)."""
         i = self._id(kind, name)
         qpos = self.split(x)[0]
         qm = self.qpos_manifold
@@ -314,12 +317,18 @@ class Model:
         def pose(dq):
             return self._pose(qm.retract(qpos, dq), kind, i, params)
 
-        zero = jnp.zeros(self.nv, qpos.dtype)
-        R0 = pose(zero)[1]
-        jp, jR = jax.jacfwd(pose)(zero)  # (3, nv), (3, 3, nv)
+        (_, R0), along = jax.linearize(pose, jnp.zeros(self.nv, qpos.dtype))
+        dp, dR = jax.vmap(along, in_axes=1, out_axes=-1)(directions)  # (3, k), (3, 3, k)
         # the angular velocity w of dR: [w]x = dR R^T
-        W = jnp.einsum("ijk,lj->ilk", jR, R0)
-        return jp, jnp.stack([W[2, 1], W[0, 2], W[1, 0]])
+        W = jnp.einsum("ijk,lj->ilk", dR, R0)
+        return dp, jnp.stack([W[2, 1], W[0, 2], W[1, 0]])
+
+    def _frame_jacobian(self, x, kind: str, name: str, params):
+        return self._frame_motion(x, kind, name, params, jnp.eye(self.nv, dtype=jnp.asarray(x).dtype))
+
+    def _frame_velocity(self, x, kind: str, name: str, params):
+        v, w = self._frame_motion(x, kind, name, params, self.split(x)[1][:, None])
+        return v[:, 0], w[:, 0]
 
     def body_position(self, x, name: str, params=None):
         """(3,) world position of the body's frame (MuJoCo's ``xpos``) at state (or qpos) x."""
@@ -357,15 +366,11 @@ class Model:
 
     def site_velocity(self, x, name: str, params=None):
         """``(v, w)``: the site's (3,) world linear and angular velocity at state x."""
-        jp, jr = self.site_jacobian(x, name, params)
-        qvel = self.split(x)[1]
-        return jp @ qvel, jr @ qvel
+        return self._frame_velocity(jnp.asarray(x), "site", name, params)
 
     def body_velocity(self, x, name: str, params=None):
         """``(v, w)``: the body frame's (3,) world linear and angular velocity at state x."""
-        jp, jr = self.body_jacobian(x, name, params)
-        qvel = self.split(x)[1]
-        return jp @ qvel, jr @ qvel
+        return self._frame_velocity(jnp.asarray(x), "body", name, params)
 
     def joint_position(self, x, name: str):
         """The joint's qpos entries (1 for hinge and slide, 4 for ball, 7 for free)."""

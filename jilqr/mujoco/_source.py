@@ -11,6 +11,7 @@ pinocchio's ``buildReducedModel`` does.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import re
@@ -302,11 +303,12 @@ def _add_motors(spec, efforts: Mapping[str, float], notes: list[str]) -> None:
 _ENABLE_ASIDE = ("mjENBL_ENERGY",)
 
 
-def _set_aside(spec, name: str, notes: list[str]) -> None:
+def _set_aside(option, notes: list[str]) -> None:
+    """Clear the flags of `_ENABLE_ASIDE` in `option` (an MjSpec's or an MjModel's), with a note."""
     for flag in _ENABLE_ASIDE:
         bit = int(getattr(mujoco.mjtEnableBit, flag))
-        if spec.option.enableflags & bit:
-            spec.option.enableflags &= ~bit
+        if option.enableflags & bit:
+            option.enableflags &= ~bit
             flag_name = flag.split("_", 1)[1].lower()
             notes.append(f"<flag {flag_name}=\"enable\"/> set aside: it computes energies for display and does not "
                          "change the dynamics")
@@ -325,8 +327,9 @@ def compile_source(source, *, name: str | None = None, locked: Mapping[str, Any]
         if locked or not meshes:
             raise ModelError("jilqr.mujoco.load: locked= and meshes=False need the model's source (a file, an XML "
                              "string or a mujoco.MjSpec), not a compiled mujoco.MjModel")
-        _check_enable(source, name or "<MjModel>", notes)
-        return Compiled(source, name or "<MjModel>", "mjmodel", tuple(notes), ())
+        m = copy.copy(source)  # never change the caller's model
+        _set_aside(m.opt, notes)
+        return Compiled(m, name or "<MjModel>", "mjmodel", tuple(notes), ())
     spec, name, kind, efforts, mimic = _spec_from(source, name, meshes, package_paths, notes)
     mimic_kept = [(a, b) for a, b in mimic if a not in locked and b not in locked]
     _lock(spec, name, locked, notes)
@@ -343,21 +346,12 @@ def compile_source(source, *, name: str | None = None, locked: Mapping[str, Any]
         for a in list(spec.actuators):
             spec.delete(a)
         _add_motors(spec, efforts, notes)
-    _set_aside(spec, name, notes)
+    _set_aside(spec.option, notes)
     try:
         m = spec.compile()
     except Exception as e:
         raise ModelError(f"jilqr.mujoco.load: {name} does not compile: {e}") from e
     return Compiled(m, name, kind, tuple(notes), tuple(mimic_kept))
-
-
-def _check_enable(m, name: str, notes: list[str]) -> None:
-    for flag in _ENABLE_ASIDE:
-        bit = int(getattr(mujoco.mjtEnableBit, flag))
-        if m.opt.enableflags & bit:
-            m.opt.enableflags &= ~bit
-            flag_name = flag.split("_", 1)[1].lower()
-            notes.append(f"<flag {flag_name}=\"enable\"/> set aside: it does not change the dynamics")
 
 
 def contact_pairs(m) -> list[tuple[str, str]]:
