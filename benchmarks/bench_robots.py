@@ -25,9 +25,9 @@ running ``dt (0.5·10·|p - target|² + 0.5·0.01·|x - x0|² + 0.5·1e-4·|u|²
 
 Two writings of the hand term on jilqr's side, with the same value and gradient:
 
-- ``gn`` (the like-for-like one): a `jax.custom_jvp` whose Hessian (jilqr takes
-  forward-over-reverse autodiff of the costs) is the Gauss-Newton ``w JᵀJ`` that Crocoddyl's
-  residual costs give;
+- ``gn`` (the like-for-like one): ``jilqr.costs.gauss_newton`` of the hand error, whose
+  Hessian (jilqr takes forward-over-reverse autodiff of the costs) is the Gauss-Newton ``w JᵀJ``
+  that Crocoddyl's residual costs give;
 - ``exact``: the plain ``0.5 w |p(x) - target|²``, whose autodiff Hessian also carries
   ``w Σ e_k ∇²p_k``, indefinite while the hand is far from the target.
 
@@ -112,30 +112,6 @@ def jilqr_panda(backend: str = "rigid"):
     return jm.load(m, backend=backend, name="panda"), damping
 
 
-def gauss_newton_square(residual):
-    """``x -> 0.5 |residual(x)|²`` whose autodiff Hessian is the Gauss-Newton ``JᵀJ``.
-
-    The value and the gradient are exact; the tangent rule linearizes the residual at
-    ``stop_gradient(x)`` (one trace of the kinematics), so a second (forward) derivative sees
-    ``J`` but no ``∇²residual``: what Crocoddyl's residual costs with a quadratic activation give.
-    """
-
-    @jax.custom_jvp
-    def half_square(x):
-        r = residual(x)
-        return 0.5 * jnp.sum(r * r)
-
-    @half_square.defjvp
-    def _jvp(primals, tangents):
-        (x,), (dx,) = primals, tangents
-        xs = jax.lax.stop_gradient(x)
-        r0, J = jax.linearize(residual, xs)
-        r = r0 + J(x - xs)  # the value r0, the derivative J
-        return 0.5 * jnp.sum(r0 * r0), jnp.sum(r * J(dx))
-
-    return half_square
-
-
 def jilqr_problems(model, x0, target):
     """``{"gn": Problem, "exact": Problem}`` (module docstring)."""
     x0 = jnp.asarray(x0)
@@ -149,7 +125,7 @@ def jilqr_problems(model, x0, target):
         return 0.5 * jnp.sum(e * e)
 
     out = {}
-    for name, hand in (("gn", gauss_newton_square(hand_error)), ("exact", exact_square)):
+    for name, hand in (("gn", jilqr.costs.gauss_newton(hand_error)), ("exact", exact_square)):
         def running(x, u, p, hand=hand):
             return DT * (W_GOAL * hand(x) + 0.5 * W_STATE * jnp.sum((x - x0) ** 2) + 0.5 * W_CTRL * jnp.sum(u * u))
 

@@ -30,6 +30,7 @@ class _Carry(NamedTuple):
     mu: jax.Array
     delta: jax.Array  # Delta_mu of eq. 10, 11
     retried: jax.Array  # the flat-model retry at mu = 0 was used since the last accepted step
+    boxed: jax.Array  # bounds with gaps: a step of the unconstrained gains was rejected (use the box QP's)
     iteration: jax.Array
     status: jax.Array
     done: jax.Array
@@ -101,6 +102,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         mu=mu0,
         delta=jnp.asarray(1.0, dtype),
         retried=jnp.asarray(False),
+        boxed=jnp.asarray(False),
         iteration=jnp.asarray(0, jnp.int32),
         status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
         done=~ok0 if active is None else ~ok0 | ~active,
@@ -118,6 +120,16 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         derivs = update_if(c.stale, lambda _, X, U, p, t0: derivatives(problem, X, U, p, t0), c.derivs,
                            c.X, c.U, params, t0, batched=batched, compact=False)
         dbounds = None if bounds is None else (bounds[0] - c.U, bounds[1] - c.U)
+        gapped = None if c.gaps is None else jnp.any(c.gaps != 0)
+        if dbounds is not None and gapped is not None:
+            # While gaps remain, the gains are the unconstrained ones and only the forward
+            # pass clamps (as Crocoddyl's BoxFDDP does): the box QP's gains around a
+            # trajectory with gaps are a poor model of the step that closes them. Once such
+            # a step is rejected (the clamp made the unconstrained model wrong), the box
+            # QP's gains again, until the gaps are closed.
+            infinite = jnp.asarray(jnp.inf, dtype)
+            free = gapped & ~c.boxed
+            dbounds = (jnp.where(free, -infinite, dbounds[0]), jnp.where(free, infinite, dbounds[1]))
         second = None
         if options.hessian == "exact":
             if problem.derivatives == "fd":
@@ -205,6 +217,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
             mu=mu,
             delta=delta,
             retried=retried,
+            boxed=c.boxed if gapped is None else c.boxed | (gapped & ~accepted),
             iteration=iteration,
             status=status,
             done=done,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 
 
 def wrap(angle):
@@ -103,11 +104,20 @@ def gauss_newton(residual):
 
     @half_square.defjvp
     def _jvp(primals, tangents):
-        # linearize at a point the second derivative does not see: the tangent map J stays
-        # fixed, so differentiating this rule again gives J^T J
+        # The Jacobian J as a dense matrix at a point the second derivative does not see:
+        # differentiating this rule again gives J^T J from a few matrix products. Reverse
+        # mode when the residual is shorter than the arguments (a task-space error: 3 rows
+        # against 2 nq columns), forward mode otherwise.
         fixed = jax.lax.stop_gradient(primals)
-        r0, J = jax.linearize(residual, *fixed)
-        r = r0 + J(*[p - f for p, f in zip(primals, fixed, strict=True)])
-        return 0.5 * jnp.sum(r0 * r0), jnp.sum(r * J(*tangents))
+        flat, unravel = ravel_pytree(fixed)
+        r0 = residual(*fixed)
+
+        def flat_residual(z):
+            return jnp.ravel(residual(*unravel(z)))
+
+        jacobian = jax.jacrev if r0.size < flat.size else jax.jacfwd
+        J = jacobian(flat_residual)(flat)
+        r = jnp.ravel(r0) + J @ (ravel_pytree(primals)[0] - flat)
+        return 0.5 * jnp.sum(r0 * r0), jnp.dot(r, J @ ravel_pytree(tangents)[0])
 
     return half_square

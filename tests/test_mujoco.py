@@ -698,3 +698,29 @@ def test_gauss_newton_square_has_the_gauss_newton_hessian(free_body):
     assert np.abs(np.asarray(jax.jit(jax.hessian(plain))(zero)) - J.T @ J).max() > 1e-3
     np.testing.assert_allclose(float(gn(zero)), float(plain(zero)), rtol=1e-15)
     np.testing.assert_allclose(np.asarray(jax.grad(gn)(zero)), np.asarray(jax.grad(plain)(zero)), atol=1e-14)
+
+
+@pytest.mark.parametrize("rows", [2, 9])
+def test_gauss_newton_of_several_arguments(rows):
+    """`jilqr.costs.gauss_newton` of a residual of (x, u), shorter than its arguments (the
+    Jacobian by reverse mode) and longer (forward mode): the Hessian in (x, u) is J^T J with
+    J from central differences, the value and gradient the plain square's."""
+    rng = np.random.default_rng(rows)
+    A = jnp.asarray(rng.normal(size=(rows, 3)))
+    B = jnp.asarray(rng.normal(size=(rows, 2)))
+
+    def residual(x, u):
+        return jnp.sin(A @ x) * jnp.cos(B @ u) + A @ x
+
+    gn = jilqr.costs.gauss_newton(residual)
+    x, u = jnp.asarray(rng.normal(size=3)), jnp.asarray(rng.normal(size=2))
+    z = np.concatenate([x, u])
+    h = 1e-6
+    J = np.stack([(np.asarray(residual(*np.split(z + h * e, [3]))) - np.asarray(residual(*np.split(z - h * e, [3]))))
+                  / (2 * h) for e in np.eye(5)], axis=1)
+    cost = lambda z: gn(z[:3], z[3:])  # noqa: E731
+    np.testing.assert_allclose(np.asarray(jax.hessian(cost)(jnp.asarray(z))), J.T @ J, atol=1e-8)
+    plain = lambda z: 0.5 * jnp.sum(residual(z[:3], z[3:]) ** 2)  # noqa: E731
+    np.testing.assert_allclose(np.asarray(jax.grad(cost)(jnp.asarray(z))), np.asarray(jax.grad(plain)(jnp.asarray(z))),
+                               atol=1e-14)
+    np.testing.assert_allclose(float(cost(jnp.asarray(z))), float(plain(jnp.asarray(z))), rtol=1e-15)

@@ -160,6 +160,31 @@ def test_bounds_from_an_infeasible_start():
     np.testing.assert_allclose(sol.X, python_rollout(pendulum_dynamics, X[0], sol.U, p), atol=1e-9)
 
 
+def test_gains_are_unconstrained_while_gaps_remain():
+    """With gaps the backward pass takes the unconstrained gains and only the forward pass
+    clamps (as Crocoddyl's BoxFDDP): the first bounded iterate is the clamped rollout, in
+    NumPy, of the gains of the unbounded first iteration, at the step size it accepted
+    (gaps closed by 1 - alpha)."""
+    p, X, U = _pendulum_start()
+    bounds = (-1.0, 1.0)
+    one = MS.replace(max_iterations=1)
+    free = jilqr.solve_from(PENDULUM, X, U, p, one)
+    bounded = jilqr.solve_from(PENDULUM, X, U, p, one, bounds=bounds)
+    alpha = float(bounded.history.alpha[0])
+    assert 0 < alpha <= 1
+    K, k, Xn, Un = (np.asarray(a) for a in (free.K, free.k, X, U))
+    f = lambda x, u: np.asarray(pendulum_dynamics(jnp.asarray(x), jnp.asarray(u), p))  # noqa: E731
+    x = Xn[0]
+    expected = []
+    for i in range(Un.shape[0]):
+        u = np.clip(Un[i] + alpha * k[i] + K[i] @ (x - Xn[i]), *bounds)
+        expected.append(u)
+        x = f(x, u) - (1 - alpha) * (f(Xn[i], Un[i]) - Xn[i + 1])
+    expected = np.array(expected)
+    assert np.sum(np.abs(expected) == 1.0) > 0  # the clamp is active somewhere
+    np.testing.assert_allclose(np.asarray(bounded.U), expected, atol=1e-12)
+
+
 def test_parallel_backward_pass_and_exact_hessian_with_gaps(pendulum_solved):
     p, X, U, ref = pendulum_solved
     for opts in (MS.replace(backward_pass="parallel"), MS.replace(hessian="exact")):
