@@ -35,9 +35,10 @@ Candidates (round-robin, `_harness.round_robin`, after a warm-up call each; ever
 with ``block_until_ready``):
 
 - jilqr (``Options(tol=1e-8, max_iterations=300)``, jitted; ``bounds=model.ctrl_bounds()``
-  unless the row says "free"): `jilqr.solve` from zero torques, from
-  ``model.gravity_compensation(x0)`` tiled, and ``jilqr.solve_from(X = tile(x0), U = 0,
-  Options(shooting="multiple"))`` from the state warm start;
+  unless the row says "free"; the parallel line search unless the row says "staged" or
+  "sequential"): `jilqr.solve` from zero torques, from ``model.gravity_compensation(x0)``
+  tiled, and ``jilqr.solve_from(X = tile(x0), U = 0, Options(shooting="multiple"))`` from
+  the state warm start;
 - Crocoddyl: ``SolverFDDP`` and ``SolverDDP`` from the state warm start (x0 at every node,
   zero torques, ``is_feasible=False``), from the zero-torque rollout, and FDDP from the
   gravity-compensating rollout; ``SolverBoxFDDP`` with the same torque bounds from the state
@@ -158,6 +159,10 @@ def jilqr_candidates(model, problems, x0):
         "jilqr multiple, state warm start, free": multiple_from(problems["gn"], None),
         "jilqr multiple, state warm start, staged": multiple_from(problems["gn"], bounds,
                                                                  multiple.replace(line_search="staged")),
+        "jilqr multiple, state warm start, sequential": multiple_from(problems["gn"], bounds,
+                                                                     multiple.replace(line_search="sequential")),
+        "jilqr single, gravity compensation, sequential": single_from(problems["gn"], Ug, bounds,
+                                                                      single.replace(line_search="sequential")),
         "jilqr single, gravity compensation": single_from(problems["gn"], Ug, bounds),
         "jilqr single, zero torques": single_from(problems["gn"], zeros, bounds),
         "jilqr multiple, state warm start, exact Hessian": multiple_from(problems["exact"], bounds),
@@ -295,7 +300,7 @@ def model_checks(model, problems, pm, cproblem, fid, x0, seed=0):
 # ----------------------------------------------------------------------------- first call
 
 
-FIRST_CALL_VARIANTS = ("multiple", "gravity", "zero")
+FIRST_CALL_VARIANTS = ("multiple", "sequential", "gravity", "zero")
 
 
 def first_call(variant: str, backend: str) -> dict:
@@ -307,8 +312,9 @@ def first_call(variant: str, backend: str) -> dict:
     target = np.asarray(model.body_position(jnp.asarray(x0), HAND)) + TARGET_OFFSET
     problems = jilqr_problems(model, x0, target)
     cands = jilqr_candidates(model, problems, x0)
-    name = {"multiple": "jilqr multiple, state warm start", "gravity": "jilqr single, gravity compensation",
-            "zero": "jilqr single, zero torques"}[variant]
+    name = {"multiple": "jilqr multiple, state warm start",
+            "sequential": "jilqr multiple, state warm start, sequential",
+            "gravity": "jilqr single, gravity compensation", "zero": "jilqr single, zero torques"}[variant]
     fn, args = cands[name]
     t = time.perf_counter()
     sol = jax.block_until_ready(fn(*args))
@@ -545,22 +551,28 @@ def panda(rounds: int) -> dict:
         "targets_headline": targets("jilqr multiple, state warm start"),
         "targets_free": targets("jilqr multiple, state warm start, free"),
         "targets_staged": targets("jilqr multiple, state warm start, staged"),
+        "targets_sequential": targets("jilqr multiple, state warm start, sequential"),
     }
     return result
 
 
 def judge(result) -> dict:
-    t = result["targets_headline"]
-    fc = [r for r in result.get("first_call", []) if r.get("backend") == "rigid" and r.get("variant") == "multiple"]
-    first = fc[0].get("first_call_s") if fc and fc[0].get("finished") else None
-    return {
-        "per_iteration_ratio_le_1.5": t["per_iteration_ratio"] <= TARGETS["per_iteration_ratio"],
-        "per_solve_ratio_le_2": t["per_solve_ratio"] <= TARGETS["per_solve_ratio"],
-        "iterations_within_25pct": abs(t["iterations_excess"]) <= TARGETS["iterations_within"],
-        "same_optimum_1e-6": abs(t["cost_rel"]) <= TARGETS["same_optimum_rel"],
-        "first_call_le_10s": first is not None and first <= TARGETS["first_call_s"],
-        "first_call_s": first,
-    }
+    """The targets, for the default (parallel) line search and for the sequential one."""
+    out = {}
+    for key, variant, label in (("targets_headline", "multiple", "parallel"),
+                                ("targets_sequential", "sequential", "sequential")):
+        t = result[key]
+        fc = [r for r in result.get("first_call", []) if r.get("backend") == "rigid" and r.get("variant") == variant]
+        first = fc[0].get("first_call_s") if fc and fc[0].get("finished") else None
+        out.update({
+            f"per_iteration_ratio_le_1.5 ({label})": t["per_iteration_ratio"] <= TARGETS["per_iteration_ratio"],
+            f"per_solve_ratio_le_2 ({label})": t["per_solve_ratio"] <= TARGETS["per_solve_ratio"],
+            f"iterations_within_25pct ({label})": abs(t["iterations_excess"]) <= TARGETS["iterations_within"],
+            f"same_optimum_1e-6 ({label})": abs(t["cost_rel"]) <= TARGETS["same_optimum_rel"],
+            f"first_call_le_10s ({label})": first is not None and first <= TARGETS["first_call_s"],
+            f"first_call_s ({label})": first,
+        })
+    return out
 
 
 def main(argv=None):
@@ -619,7 +631,8 @@ def report_section(result) -> str:
              f"backend, `{task['jilqr_options']}`, `bounds=model.ctrl_bounds()` unless \"free\"; "
              "\"exact Hessian\" rows "
              "write the hand cost plainly (autodiff Hessian with the kinematic curvature), the others with a "
-             "Gauss-Newton custom_jvp (Crocoddyl's JᵀJ). Crocoddyl: " + task["crocoddyl"] + ". "
+             "`jilqr.costs.gauss_newton` (Crocoddyl's JᵀJ); \"staged\" and \"sequential\" rows set "
+             "`Options(line_search=...)` (the default is the parallel search). Crocoddyl: " + task["crocoddyl"] + ". "
              "Iterations count backward passes with their line searches (jilqr's include rejected ones; "
              "Crocoddyl's are its callbacks).", "",
              f"Models agree: one step {result['checks']['step_max_abs']:.1e}, hand position "
@@ -641,7 +654,9 @@ def report_section(result) -> str:
     lines += ["", "### Targets (jilqr multiple shooting from the state warm start against Crocoddyl FDDP)", "",
               "| jilqr row | per-iteration ratio (≤ 1.5) | per-solve ratio (≤ 2) | iterations / FDDP's "
               "(within 25 %) | cost rel. (≤ 1e-6) |", "|---|---:|---:|---:|---:|"]
-    for key in ("targets_headline", "targets_free", "targets_staged"):
+    for key in ("targets_headline", "targets_free", "targets_staged", "targets_sequential"):
+        if key not in result:
+            continue
         t = result[key]
         lines.append(f"| {t['jilqr_row']} | {t['per_iteration_ratio']:.1f} | {t['per_solve_ratio']:.1f} | "
                      f"{t['iterations']} / {t['fddp_iterations']} | {t['cost_rel']:.1e} |")

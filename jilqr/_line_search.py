@@ -149,13 +149,46 @@ def _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, 
     )
 
 
+def _sequential(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds, t0, gaps=None,
+                model=None):
+    """The alphas one at a time, largest first, until one is acceptable: the fewest rollouts
+    (one when the full step is accepted, j + 1 when the j-th alpha is), each unbatched."""
+    infeasible = None if gaps is None else jnp.any(gaps != 0)
+    expected = _expected(alphas, dV1, dV2, model, infeasible)
+
+    def body(c):
+        j, _, _ = c
+        out = forward_pass(problem, X, U, K, k, alphas[j], params, None, bounds, t0, gaps)
+        ok = _acceptable(cost_old, out[2][None], expected[j][None], options, infeasible)[0]
+        return j + 1, ok, out
+
+    start = (X, U, cost_old) if gaps is None else (X, U, cost_old, gaps)
+    count = alphas.shape[0]
+    j, found, out = jax.lax.while_loop(lambda c: ~c[1] & (c[0] < count), body,
+                                       (jnp.asarray(0), jnp.asarray(False), start))
+    i = jnp.maximum(j - 1, 0)
+    return LineSearchResult(
+        X=jnp.where(found, out[0], X),
+        U=jnp.where(found, out[1], U),
+        cost=jnp.where(found, out[2], cost_old),
+        alpha=jnp.where(found, alphas[i], jnp.nan),
+        expected_reduction=jnp.where(found, expected[i], expected[0]),
+        found=found,
+        gaps=None if gaps is None else jnp.where(found, out[3], gaps),
+    )
+
+
 def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, options: Options, bounds=None, t0=0,
                 batched: bool = True, gaps=None, model=None):
     """Pick the largest alpha of `options.alphas` whose step is acceptable (eq. 9).
 
     ``options.line_search="parallel"`` evaluates every alpha at once; ``"staged"`` tries
-    the largest first and the others only if it fails. The staged search's fallback is a
-    `_batching.update_if`: under vmap it runs only for the members whose full step failed.
+    the largest first and the others only if it fails; ``"sequential"`` tries them one by
+    one, largest first, in a `lax.while_loop` that stops at the first acceptable one. The
+    staged search's fallback is a `_batching.update_if`: under vmap it runs only for the
+    members whose full step failed. Where a `while_loop` cannot be used (``batched=False``:
+    reverse-mode autodiff through the iterations) the sequential search is the staged one,
+    which accepts the same alpha.
 
     Args:
         problem: A `jilqr.Problem`.
@@ -170,8 +203,8 @@ def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, option
         options: The `jilqr.Options` (`alphas`, `z_min`, `accept_tol`, `line_search`).
         bounds: ``None`` or (lower, upper), each (N, m): the inputs are clipped to them.
         t0: The absolute index of the first stage.
-        batched: False: the staged search's fallback is a plain `lax.cond` (for
-            reverse-mode autodiff).
+        batched: False: the staged search's fallback is a plain `lax.cond`, and the
+            sequential search is the staged one (for reverse-mode autodiff).
         gaps: Multiple shooting: the (N, n) gaps of (X, U), closed by (1 - alpha) in the
             forward pass; ``None`` in single shooting.
         model: With `gaps`: the ``(g, h)`` of `_shooting.model_change`, the expected
@@ -184,6 +217,9 @@ def line_search(problem: Problem, X, U, K, k, cost_old, dV1, dV2, params, option
     alphas = jnp.asarray(options.alphas, dtype)
     if options.line_search == "parallel" or len(options.alphas) == 1:
         return _parallel(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds, t0, gaps, model)
+    if options.line_search == "sequential" and batched:
+        return _sequential(problem, X, U, K, k, alphas, cost_old, dV1, dV2, params, options, bounds, t0, gaps,
+                           model)
 
     # staged: the full step alone first; the parallel search over the rest only if it fails
     infeasible = None if gaps is None else jnp.any(gaps != 0)

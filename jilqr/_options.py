@@ -310,9 +310,13 @@ class Options:
             `vmap`, with `batch_decisions`, the staged search is the faster (its fallback
             runs only for the members that need it: 336 against 249 member-iterations/s on
             64 cold acrobot solves, and 3.67 against 4.64 ms per iteration unbatched;
-            benchmarks/RESULTS.md). The default stays ``"parallel"`` so that single solves
-            keep their results; `jilqr.mpc.MPCOptions` and `jilqr.sweep` use the staged
-            search.
+            benchmarks/RESULTS.md). ``"sequential"`` tries the alphas one by one, largest
+            first, stopping at the first acceptable one (the same alpha again): the fewest
+            rollouts, for CPUs and expensive dynamics whose steps are often shortened (the
+            Panda reach of benchmarks/bench_robots.py); under reverse-mode autodiff through
+            the iterations (`UnrolledAdjoint`) it is the staged search. The default stays
+            ``"parallel"`` so that single solves keep their results; `jilqr.mpc.MPCOptions`
+            and `jilqr.sweep` use the staged search.
         hessian: ``"gauss-newton"`` (default: second derivatives of the dynamics dropped,
             as in the paper, trajax and Crocoddyl) or ``"exact"`` (DDP: adds V'_x . f_zz to
             Q_xx, Q_uu and Q_ux, computed as the Hessian in z of the scalar V'_x^T f(x, u)).
@@ -380,8 +384,8 @@ class Options:
             raise ValueError(f"alphas must be a non-empty set of positive numbers, got {self.alphas}")
         if list(self.alphas) != sorted(self.alphas, reverse=True):
             raise ValueError("alphas must be sorted from largest to smallest")
-        if self.line_search not in ("parallel", "staged"):
-            raise ValueError(f"line_search must be 'parallel' or 'staged', got {self.line_search!r}")
+        if self.line_search not in ("parallel", "staged", "sequential"):
+            raise ValueError(f"line_search must be 'parallel', 'staged' or 'sequential', got {self.line_search!r}")
         if self.hessian not in ("gauss-newton", "exact"):
             raise ValueError(f"hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
         if self.backward_pass not in ("sequential", "parallel"):

@@ -114,13 +114,13 @@ def test_unbatched_predicate_and_plain_cond():
 N = 30
 
 
-@pytest.fixture(scope="module")
-def pendulum_solves():
+@pytest.fixture(scope="module", params=["staged", "sequential"])
+def pendulum_solves(request):
     params = pendulum_params()
     x0s = jnp.stack([jnp.array([0.1 * i, 0.0]) for i in range(6)])
     U0 = jnp.zeros((N, 1))
     bounds = (-jnp.ones((N, 1)) * 2.0, jnp.ones((N, 1)) * 2.0)
-    opts = jilqr.Options(line_search="staged")
+    opts = jilqr.Options(line_search=request.param)
 
     def one(x0, b):
         return jilqr.solve(PENDULUM, x0, U0, params, opts, bounds=b)

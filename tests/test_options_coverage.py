@@ -74,8 +74,9 @@ CASES = {
 }
 
 
-# The staged line search differs from the parallel one only with several alphas.
-CASE_IDS = [(c, "parallel") for c in CASES] + [(c, "staged") for c in CASES if len(CASES[c][2]) > 1]
+# The staged and sequential line searches differ from the parallel one only with several alphas.
+CASE_IDS = [(c, "parallel") for c in CASES] + [(c, ls) for ls in ("staged", "sequential") for c in CASES
+                                                if len(CASES[c][2]) > 1]
 
 
 @pytest.mark.parametrize("case, line_search", CASE_IDS, ids=[f"{c} ({ls})" for c, ls in CASE_IDS])

@@ -185,6 +185,21 @@ def test_gains_are_unconstrained_while_gaps_remain():
     np.testing.assert_allclose(np.asarray(bounded.U), expected, atol=1e-12)
 
 
+@pytest.mark.parametrize("line_search", ["staged", "sequential"])
+def test_line_searches_agree_with_gaps_and_bounds(line_search):
+    """The three line searches accept the same alpha at every iteration, gaps and clamps
+    included (steps shortened on the way), and return the same solve."""
+    p, X, U = _pendulum_start()
+    ref = jilqr.solve_from(PENDULUM, X, U, p, MS, bounds=(-2.0, 2.0))
+    sol = jilqr.solve_from(PENDULUM, X, U, p, MS.replace(line_search=line_search), bounds=(-2.0, 2.0))
+    n = int(ref.iterations)
+    assert np.nanmin(np.asarray(ref.history.alpha[:n])) < 1
+    assert int(sol.iterations) == n and sol.status_name == ref.status_name == "converged"
+    np.testing.assert_array_equal(np.asarray(sol.history.accepted), np.asarray(ref.history.accepted))
+    np.testing.assert_allclose(sol.history.alpha[:n], ref.history.alpha[:n], rtol=1e-14)
+    np.testing.assert_allclose(sol.U, ref.U, rtol=1e-10, atol=1e-12)
+
+
 def test_parallel_backward_pass_and_exact_hessian_with_gaps(pendulum_solved):
     p, X, U, ref = pendulum_solved
     for opts in (MS.replace(backward_pass="parallel"), MS.replace(hessian="exact")):

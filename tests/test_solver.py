@@ -199,11 +199,12 @@ def test_regularization_limit_status():
     assert np.isfinite(float(sol.cost))
 
 
-def test_staged_line_search_matches_parallel(pendulum):
+@pytest.mark.parametrize("line_search", ["staged", "sequential"])
+def test_staged_and_sequential_line_searches_match_parallel(pendulum, line_search):
     problem, p = pendulum
     U0 = jnp.zeros((40, 1))
     a = jilqr.solve(problem, jnp.zeros(2), U0, p, jilqr.Options(max_iterations=80))
-    b = jilqr.solve(problem, jnp.zeros(2), U0, p, jilqr.Options(max_iterations=80, line_search="staged"))
+    b = jilqr.solve(problem, jnp.zeros(2), U0, p, jilqr.Options(max_iterations=80, line_search=line_search))
     assert int(a.iterations) == int(b.iterations)
     np.testing.assert_allclose(a.history.alpha, b.history.alpha, rtol=1e-12)
     np.testing.assert_allclose(a.U, b.U, rtol=1e-10, atol=1e-12)

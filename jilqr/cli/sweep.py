@@ -268,7 +268,7 @@ def register(sub):
     add_warm_start(sp)
     sp.add_argument("--feedback-gains", choices=("shifted", "fresh", "none"), default=None,
                     help="gains of the feedback warm start (default: MPCOptions' default)")
-    sp.add_argument("--line-search", choices=("staged", "parallel"), default=None,
+    sp.add_argument("--line-search", choices=("staged", "parallel", "sequential"), default=None,
                     help="line search of each step's iLQR (default: MPCOptions' default)")
     add_cost(sp)
     add_u_max(sp)

@@ -931,21 +931,20 @@ class RigidBackend:
         def forces(q, v):
             return self._passive(params, q, v) + self._actuator(q, v, ctrl)
 
-        def position_column(delta):
+        def column(delta, dqvel):
+            # one residual tangent per direction: a position displacement delta or a velocity
+            # dqvel (the other zero), all 2 nv directions in one vmap (fewer, larger
+            # operations than two vmaps of nv: 1.9 against 2.5 ms for 100 Panda stages)
             shift = frames.cdof * delta[:, None]
             dcdof = _cross_motion(moves @ shift, frames.cdof)
-            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, anc @ shift, None, None)
+            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, dcdof, anc @ shift, None, dqvel)
             # passive and actuator forces depend on hinge and slide coordinates only
-            _, dforce = jax.jvp(lambda q: forces(q, qvel), (qpos,), (coordinates @ delta,))
-            return drnea - dforce
-
-        def velocity_column(dqvel):
-            drnea = self._rnea_tangent(frames.cdof, inertia6, qvel, qacc, None, None, None, dqvel)
-            _, dforce = jax.jvp(lambda v: forces(qpos, v), (qvel,), (dqvel,))
+            _, dforce = jax.jvp(forces, (qpos, qvel), (coordinates @ delta, dqvel))
             return drnea - dforce
 
         eye = jnp.eye(nv, dtype=dtype)
-        residual = jnp.concatenate([jax.vmap(position_column)(eye), jax.vmap(velocity_column)(eye)])  # (2nv, nv)
+        zero = jnp.zeros_like(eye)
+        residual = jax.vmap(column)(jnp.concatenate([eye, zero]), jnp.concatenate([zero, eye]))  # (2nv, nv)
         dforce_du = jax.jacfwd(lambda u: self._actuator(qpos, qvel, u))(ctrl)  # (nv, nu)
         rhs = jnp.concatenate([-residual.T, dforce_du], axis=1)
         solved = cho_solve((factor, True), rhs)
