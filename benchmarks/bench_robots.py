@@ -55,7 +55,11 @@ the same file.
 
 Writes benchmarks/results/bench_robots.json; `report_section` renders it for RESULTS.md.
 
-Run: ``python benchmarks/bench_robots.py [--rounds 7] [--no-mjx] [--humanoid]``.
+Optionally (``--tracking``): the hand along a circle (`track_reference`), a time-varying
+problem solved offline against Crocoddyl FDDP with per-node references, and under MPC with
+MuJoCo C as the plant (tracking error, iterations per step, real-time factor).
+
+Run: ``python benchmarks/bench_robots.py [--rounds 7] [--no-mjx] [--humanoid] [--tracking]``.
 """
 
 from __future__ import annotations
@@ -464,6 +468,123 @@ def humanoid(rounds: int, iterations: int = 10) -> dict:
     return out
 
 
+# ----------------------------------------------------------------------------- Cartesian tracking
+
+TRACK_RADIUS, TRACK_PERIOD, W_TRACK, W_TRACK_FINAL = 0.1, 1.0, 100.0, 1000.0
+
+
+def track_reference(p0, steps: int) -> np.ndarray:
+    """(steps, 3): a circle of TRACK_RADIUS in the hand's y-z plane, one loop per TRACK_PERIOD,
+    starting at p0 with zero offset."""
+    t = np.arange(steps) * DT
+    w = 2 * np.pi / TRACK_PERIOD
+    return np.asarray(p0) + TRACK_RADIUS * np.stack([0 * t, np.sin(w * t), 1 - np.cos(w * t)], axis=1)
+
+
+def tracking(rounds: int, mpc_steps: int = 200, horizon: int = 40) -> dict:
+    """The hand along a circle (`track_reference`): the offline solve over N stages against
+    Crocoddyl FDDP (per-node references), and MPC on MuJoCo C as the plant."""
+    import crocoddyl
+    import pinocchio as pin
+
+    model, _ = jilqr_panda("rigid")
+    x0 = np.concatenate([Q0, np.zeros(7)])
+    p0 = np.asarray(model.body_position(jnp.asarray(x0), HAND))
+    ref_np = track_reference(p0, mpc_steps + horizon + 1)
+    ref = jnp.asarray(ref_np)
+    bounds = tuple(jnp.asarray(b) for b in model.ctrl_bounds())
+    xr = jnp.asarray(x0)
+
+    def hand_cost(x, t):  # a Gauss-Newton square of the hand's error to ref[t] (t closed over)
+        return jilqr.costs.gauss_newton(lambda x: model.body_position(x, HAND) - ref[t])(x)
+
+    def running(x, u, t, p):
+        return DT * (W_TRACK * hand_cost(x, t) + 0.5 * W_STATE * jnp.sum((x - xr) ** 2) + 0.5 * W_CTRL * jnp.sum(u * u))
+
+    def final(x, t, p):
+        return W_TRACK_FINAL * hand_cost(x, t) + 0.5 * W_STATE * jnp.sum((x - xr) ** 2)
+
+    problem = model.problem(running, final, time_varying=True)
+    options = jilqr.Options(tol=TOL, max_iterations=MAX_ITERATIONS, shooting="multiple", line_search="sequential")
+    Xs, zeros = jnp.tile(xr, (N + 1, 1)), jnp.zeros((N, model.nu))
+    solve = jax.jit(lambda X, U: jilqr.solve_from(problem, X, U, None, options, bounds=bounds))
+    t = time.perf_counter()
+    sol = jax.block_until_ready(solve(Xs, zeros))
+    first = time.perf_counter() - t
+
+    full = pin.buildModelFromUrdf(panda_urdf())
+    pm = pin.buildReducedModel(full, [full.getJointId(n) for n in LOCK], pin.neutral(full))
+    pm.damping[:] = 0.0
+    pm.armature[:] = 0.0
+    fid = pm.getFrameId(HAND)
+    state = crocoddyl.StateMultibody(pm)
+    actuation = crocoddyl.ActuationModelFull(state)
+    nu = actuation.nu
+
+    def action(i, terminal=False):
+        costs = crocoddyl.CostModelSum(state, nu)
+        goal = crocoddyl.ResidualModelFrameTranslation(state, fid, ref_np[i], nu)
+        costs.addCost("goal", crocoddyl.CostModelResidual(state, goal), W_TRACK_FINAL if terminal else W_TRACK)
+        costs.addCost("xreg", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelState(state, x0, nu)), W_STATE)
+        if not terminal:
+            costs.addCost("ureg", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControl(state, nu)), W_CTRL)
+        dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
+        iam = crocoddyl.IntegratedActionModelEuler(dam, 0.0 if terminal else DT)
+        if not terminal:
+            iam.u_lb, iam.u_ub = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+        return iam
+
+    cproblem = crocoddyl.ShootingProblem(x0, [action(i) for i in range(N)], action(N, True))
+    cproblem.nthreads = 1
+
+    def crocoddyl_solve():
+        solver = crocoddyl.SolverFDDP(cproblem)
+        t = time.perf_counter()
+        ok = solver.solve([x0] * (N + 1), [np.zeros(nu)] * N, MAX_ITERATIONS, False)
+        return time.perf_counter() - t, solver, ok
+
+    _, csolver, cok = crocoddyl_solve()
+
+    def j_call():
+        t = time.perf_counter()
+        jax.block_until_ready(solve(Xs, zeros))
+        return time.perf_counter() - t
+
+    rr = round_robin({"jilqr": j_call, "crocoddyl": lambda: crocoddyl_solve()[0]}, rounds=rounds, warmup=1,
+                     self_timed=True)
+    hand = np.asarray(jax.vmap(lambda x: model.body_position(x, HAND))(sol.X))
+    offline = {
+        "jilqr": {"status": sol.status_name, "iterations": int(sol.iterations), "cost": float(sol.cost),
+                  "solve_ms": 1e3 * rr.median["jilqr"], "first_call_s": first,
+                  "rms_tracking_error_m": float(np.sqrt(np.mean(np.sum((hand - ref_np[: N + 1]) ** 2, axis=1))))},
+        "crocoddyl": {"status": "converged" if cok else "not converged", "iterations": int(csolver.iter),
+                      "cost": float(csolver.cost), "solve_ms": 1e3 * rr.median["crocoddyl"]},
+    }
+    offline["cost_rel"] = (offline["jilqr"]["cost"] - offline["crocoddyl"]["cost"]) / abs(offline["crocoddyl"]["cost"])
+    offline["per_solve_ratio"] = offline["jilqr"]["solve_ms"] / offline["crocoddyl"]["solve_ms"]
+
+    plant = model.plant()
+    mpc_options = jilqr.mpc.MPCOptions(max_steps=mpc_steps)
+    t = time.perf_counter()
+    run = jilqr.mpc.run(problem, xr, sol.U[:horizon], None, options=mpc_options, plant=plant, bounds=bounds)
+    wall = time.perf_counter() - t
+    steps = int(run.steps)
+    xs = np.asarray(run.log.x[: steps + 1])
+    hand_mpc = np.asarray(jax.vmap(lambda x: model.body_position(x, HAND))(jnp.asarray(xs)))
+    err = np.linalg.norm(hand_mpc - ref_np[: steps + 1], axis=1)
+    iters = np.asarray(run.log.iterations[:steps])
+    mpc = {"steps": steps, "horizon": horizon, "rms_tracking_error_m": float(np.sqrt(np.mean(err ** 2))),
+           "max_tracking_error_m": float(err.max()), "iterations_median": float(np.median(iters)),
+           "iterations_max": int(iters.max()), "wall_s_with_compile": wall,
+           "realtime_factor": plant.realtime_factor,  # from MuJoCo C's first step: compilation excluded
+           "statuses": {name: int(np.sum(np.asarray(run.log.status[:steps]) == code))
+                        for name, code in (("converged", int(jilqr.Status.CONVERGED)),
+                                           ("max_iterations", int(jilqr.Status.MAX_ITERATIONS)))}}
+    return {"N": N, "radius_m": TRACK_RADIUS, "period_s": TRACK_PERIOD, "weights": {"track": W_TRACK,
+            "final": W_TRACK_FINAL, "state": W_STATE, "ctrl": W_CTRL}, "offline": offline, "mpc": mpc,
+            "jilqr_options": "Options(tol=1e-8, max_iterations=300, shooting='multiple', line_search='sequential')"}
+
+
 # ----------------------------------------------------------------------------- main
 
 
@@ -581,6 +702,7 @@ def main(argv=None):
     ap.add_argument("--no-mjx", action="store_true", help="skip the MJX first call")
     ap.add_argument("--mjx-timeout", type=float, default=180.0)
     ap.add_argument("--humanoid", action="store_true")
+    ap.add_argument("--tracking", action="store_true", help="the hand along a circle, offline and under MPC")
     ap.add_argument("--first-call", choices=FIRST_CALL_VARIANTS)
     ap.add_argument("--backend", default="rigid", choices=("rigid", "mjx"))
     ap.add_argument("--out", default="bench_robots")
@@ -603,6 +725,8 @@ def main(argv=None):
             result["humanoid"] = humanoid(max(3, a.rounds // 2))
         except Exception as e:
             result["humanoid"] = {"error": f"{type(e).__name__}: {e}"}
+    if a.tracking:
+        result["tracking"] = tracking(a.rounds)
     result["judged"] = judge(result)
     result["versions"] = {"jax": jax.__version__, "mujoco": mujoco.__version__, "crocoddyl": crocoddyl.__version__,
                           "pinocchio": pinocchio.__version__}
@@ -674,6 +798,28 @@ def report_section(result) -> str:
     if j:
         lines += ["", "Targets met: " + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in j.items()
                                                 if isinstance(v, bool)) + "."]
+    tr = result.get("tracking")
+    if tr:
+        o, mp = tr["offline"], tr["mpc"]
+        lines += ["", "### Cartesian tracking: the hand along a circle", "",
+                  f"A circle of {tr['radius_m']} m in the hand's y-z plane, one loop per {tr['period_s']} s, from "
+                  f"the start pose; per-stage costs {tr['weights']['track']}·½|p - ref(t)|² (final "
+                  f"{tr['weights']['final']}) plus the reach's state and torque terms, torque bounds; jilqr's "
+                  f"`Model.problem(..., time_varying=True)` with `{tr['jilqr_options']}`, Crocoddyl FDDP with one "
+                  "action model per node, both from the state warm start.", "",
+                  "| solver | status | iterations | cost | ms/solve |", "|---|---|---:|---:|---:|",
+                  f"| jilqr | {o['jilqr']['status']} | {o['jilqr']['iterations']} | {o['jilqr']['cost']:.10g} | "
+                  f"{o['jilqr']['solve_ms']:.1f} |",
+                  f"| Crocoddyl FDDP | {o['crocoddyl']['status']} | {o['crocoddyl']['iterations']} | "
+                  f"{o['crocoddyl']['cost']:.10g} | {o['crocoddyl']['solve_ms']:.1f} |", "",
+                  f"Costs {o['cost_rel']:.1e} apart (relative), per-solve ratio {o['per_solve_ratio']:.1f}; RMS "
+                  f"tracking error of the plan {1e3 * o['jilqr']['rms_tracking_error_m']:.1f} mm. Under MPC "
+                  f"(`jilqr.mpc.run`, `MPCOptions()` defaults, horizon {mp['horizon']}, MuJoCo C as the plant, "
+                  f"{mp['steps']} steps): RMS error {1e3 * mp['rms_tracking_error_m']:.1f} mm, largest "
+                  f"{1e3 * mp['max_tracking_error_m']:.1f} mm, iterations per step median "
+                  f"{mp['iterations_median']:.0f} (at most {mp['iterations_max']}), "
+                  f"{mp['statuses']['converged']} of {mp['steps']} steps converged, real-time factor "
+                  f"{mp['realtime_factor']:.2f} (compilation excluded)."]
     h = result.get("humanoid")
     if h:
         lines += ["", "### A 20+-joint tree: dm_control's humanoid, contacts disabled", ""]

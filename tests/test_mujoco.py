@@ -573,6 +573,57 @@ def test_reacher_plan_replayed_in_mujoco_c_reaches_its_target(backend):
     assert np.linalg.norm(d.xpos[tip_id][:2] - np.asarray(target)) < 1e-4
 
 
+def test_a_time_varying_problem_tracks_a_path_indexed_by_t():
+    """`Model.problem(..., time_varying=True)`: the fingertip follows a reference indexed by
+    the absolute stage t, solved from t0 = 3. Judge: the solution's cost recomputed from
+    MuJoCo C (mj_step of its U, the fingertip from mj_kinematics) with the reference at
+    t0 + i, and the states equal to that replay."""
+    model = jm.load(gym_asset("reacher.xml"))
+    N, t0 = 20, 3
+    s = np.arange(N + t0 + 1) / 20.0
+    ref = jnp.asarray(np.stack([0.1 + 0.05 * np.cos(s), 0.05 * np.sin(s)], axis=1))
+
+    def running(x, u, t, p):
+        return jnp.sum((model.body_position(x, "fingertip")[:2] - ref[t]) ** 2) + 1e-3 * jnp.sum(u * u)
+
+    def final(x, t, p):
+        return 10 * jnp.sum((model.body_position(x, "fingertip")[:2] - ref[t]) ** 2)
+
+    problem = model.problem(running, final, time_varying=True)
+    x0 = model.state()
+    sol = jax.jit(lambda x0: jilqr.solve(problem, x0, jnp.zeros((N, 2)), None, bounds=model.ctrl_bounds(),
+                                         t0=t0))(x0)
+    assert sol.status_name == "converged"
+    m = model.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(x0[: m.nq])
+    tip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "fingertip")
+    U = np.asarray(sol.U)
+    cost, states = 0.0, [np.asarray(x0)]
+    for i in range(N):
+        mujoco.mj_kinematics(m, d)
+        cost += np.sum((d.xpos[tip][:2] - np.asarray(ref[t0 + i])) ** 2) + 1e-3 * np.sum(U[i] ** 2)
+        d.ctrl[:] = U[i]
+        mujoco.mj_step(m, d)
+        states.append(np.concatenate([d.qpos, d.qvel]))
+    mujoco.mj_kinematics(m, d)
+    cost += 10 * np.sum((d.xpos[tip][:2] - np.asarray(ref[t0 + N])) ** 2)
+    np.testing.assert_allclose(np.asarray(sol.X), np.array(states)[:, : m.nq + m.nv], atol=1e-9)
+    np.testing.assert_allclose(float(sol.cost), cost, rtol=1e-10)
+
+    # under MPC with MuJoCo C as the plant (each step solves from t0 = s): the measured states
+    # are MuJoCo C's replay of the applied inputs
+    run = jilqr.mpc.run(problem, x0, sol.U[:10], None, options=jilqr.mpc.MPCOptions(max_steps=5),
+                        plant=model.plant(), bounds=model.ctrl_bounds())
+    assert int(run.steps) == 5
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(x0[: m.nq])
+    for i, u in enumerate(np.asarray(run.log.u[:5])):
+        d.ctrl[:] = u
+        mujoco.mj_step(m, d)
+        np.testing.assert_allclose(np.asarray(run.log.x[i + 1]), np.concatenate([d.qpos, d.qvel]), atol=1e-12)
+
+
 def test_a_solve_with_every_input_on_its_bound_converges():
     """The reacher pulled toward a target it can reach only with all inputs saturated,
     without a control cost: the box QP clamps every input, the step is zero, and more

@@ -248,7 +248,7 @@ class Model:
         return jnp.concatenate([qpos, qvel]).astype(x.dtype)
 
     def problem(self, running_cost: Callable, final_cost: Callable, *, derivatives: str = "autodiff",
-                **constraints) -> Problem:
+                time_varying: bool = False, **constraints) -> Problem:
         """A `jilqr.Problem` with these costs (``running_cost(x, u, params)``,
         ``final_cost(x, params)``) on the model's dynamics and state manifold.
 
@@ -257,6 +257,12 @@ class Model:
             derivatives: ``"autodiff"`` (`jax.jacfwd` through `step`; the rigid backend's
                 accelerations carry analytical derivatives) or ``"fd"`` (central
                 differences in the tangent space, `jilqr.Problem`'s `derivatives`).
+            time_varying: The costs and constraints also take the absolute stage index t
+                (``running_cost(x, u, t, params)``, ``final_cost(x, t, params)``), as in
+                `jilqr.Problem`: a reference path indexed by t, which slides with the plan
+                under MPC. The model's step does not depend on t. A constraint written
+                without t, such as `joint_limits`, then goes in as
+                ``lambda x, u, t, p: g(x, u, p)``.
             **constraints: `inequality=`, `equality=`, ... as `jilqr.Problem`'s (for
                 example ``inequality=model.joint_limits()``).
 
@@ -268,10 +274,15 @@ class Model:
         """
         if derivatives not in ("autodiff", "fd"):
             raise ValueError(f"derivatives must be 'autodiff' or 'fd', got {derivatives!r}")
-        return Problem(self._dynamics, running_cost, final_cost, state=self.manifold, derivatives=derivatives,
-                       **constraints)
+        dynamics = self._dynamics_at if time_varying else self._dynamics
+        return Problem(dynamics, running_cost, final_cost, state=self.manifold, derivatives=derivatives,
+                       time_varying=time_varying, **constraints)
 
     def _dynamics(self, x, u, params):
+        return self.step(x, u, params)
+
+    def _dynamics_at(self, x, u, t, params):
+        del t  # the model's step does not depend on the stage
         return self.step(x, u, params)
 
     # ----- task space -----------------------------------------------------------------------

@@ -123,6 +123,12 @@ class MuJoCoPlant(Plant):
         object.__setattr__(self, "dynamics", sim)
         object.__setattr__(self, "params", None)
 
+    def step(self, problem, x, u, t, model_params):
+        """MuJoCo C's next state: one `mj_step` (per substep) of ``u``; the planning problem,
+        the stage index (time-varying problems) and the parameters do not enter."""
+        del problem, t, model_params
+        return self.dynamics(x, u)
+
     @property
     def simulation(self) -> Any:
         return self.dynamics
