@@ -35,11 +35,22 @@ out du = alpha k + K dx (every alpha of `Options.alphas` in parallel with `vmap`
     s+ = s - alpha (g + s) - G dz,   y+ = y + alpha (Y g + mu) / s + Sigma G dz,
     lam+ = lam + rho (alpha h + C dz),
 
-keeping s+ >= (1 - tau) s (fraction to the boundary, tau = max(0.99, 1 - mu); a y+
-component below (1 - tau) y is held there). Of the alphas that keep s+ in bounds, the
-largest acceptable one to a filter of (theta, phi) pairs is taken: theta = sum |g + s| +
-sum |h| (infeasibility), phi = J - mu sum log s (the barrier cost). A rejected iteration
-raises Tassa's regularization (`Options.mu_*`), as `_iterate` does.
+with the fraction to the boundary (tau = max(0.99, 1 - mu)) as IPOPT applies it: dz(alpha)
+of the linear model is linear in alpha, so is (s+, y+), and the primal step is at most
+alpha_s, the largest keeping s+ >= (1 - tau) s (the alphas tried are fractions of it),
+while the duals take their own largest step alpha_y whatever the primal backtracking
+(IPOPT's alpha_z). A slack whose constraint the new point meets by more than the linear
+model says is raised to -g(x+) (both theta and phi fall). The largest alpha acceptable to
+a filter of (theta, phi) pairs is taken: theta = sum |g + s| (infeasibility), phi = J - mu
+sum log s + the equalities' augmented Lagrangian. A rejected iteration raises Tassa's
+regularization (`Options.mu_*`), as `_iterate` does.
+
+Measured (benchmarks/bench_constraints.py, iterations on its six problems, IPOPT 23, 234,
+31, 24, 39, 17): the earlier forward pass, which tried the alphas 1, 0.5, ... against the
+slack bound and held each dual component at (1 - tau) y, took 36, 106, 13, 32, 21, 31;
+a line search scaled by alpha_s with the dual step alpha_y and the slack reset takes 22,
+54, 13, 26, 14, 30 (the two-obstacle unicycle then ends in its other local minimum,
+J 2.0178 against IPOPT's 1.8769: below both obstacles instead of between them).
 
 The barrier follows IPOPT's monotone rule: once the barrier subproblem's KKT error E_mu
 (scaled dual residual, primal residual, centrality |s y - mu|) is at most kappa_eps mu,
@@ -275,6 +286,16 @@ def _kkt_errors(d, lin, du: _Duals, U=None, bounds=None):
         return jnp.maximum(E_dp, jnp.max(jnp.where(mask, jnp.abs(sy - barrier), 0.0)) / s_c)
 
     return error
+
+
+def _max_step(tau, *pairs):
+    """The largest alpha in (0, 1] with v + alpha dv >= (1 - tau) v for every (v, dv) pair:
+    the fraction to the boundary."""
+    a = jnp.asarray(1.0, pairs[0][0].dtype)
+    for v, dv in pairs:
+        if v.size:
+            a = jnp.minimum(a, jnp.min(jnp.where(dv < 0, tau * v / jnp.where(dv < 0, -dv, 1.0), 1.0)))
+    return a
 
 
 def _primal_residual(g, s):
@@ -542,27 +563,41 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         theta0, phi0 = _merit(c.cost, lin.g, lin.h, lin.gf, lin.hf, du.s, du.sf, barrier, du, rho)
         theta_max = 1e4 * jnp.maximum(1.0, theta0)
 
-        def trial(alpha):
+        # The slacks' and duals' steps are linear in alpha (so is dz(alpha) of the linear
+        # model): s(alpha) = s + alpha ds, y(alpha) = y + alpha dy. The primal step is at
+        # most alpha_s, the largest that keeps s >= (1 - tau) s (IPOPT's alpha_max: the
+        # line search tries the fractions `Options.alphas` of it); the duals take their own
+        # largest step alpha_y, whatever the primal backtracking (IPOPT's alpha_z).
+        dz1, dzf1 = _linear_step(derivs.f_z, bp.K, bp.k, jnp.asarray(1.0, dtype), dbounds)
+        Gdz1, Gdzf1 = _mv(lin.G, dz1), _mv(lin.Gf, dzf1)
+        ds = -_primal_residual(lin.g, du.s) - Gdz1
+        dsf = -_primal_residual(lin.gf, du.sf) - Gdzf1
+        dy = (_centring(lin.g, du.s, du.y, barrier) + du.y * Gdz1) / du.s
+        dyf = (_centring(lin.gf, du.sf, du.yf, barrier) + du.yf * Gdzf1) / du.sf
+        alpha_s = _max_step(tau, (du.s, ds), (du.sf, dsf))
+        alpha_y = _max_step(tau, (du.y, dy), (du.yf, dyf))
+        y_step, yf_step = du.y + alpha_y * dy, du.yf + alpha_y * dyf
+
+        def trial(frac):
+            alpha = frac * alpha_s
             Xn, Un, Jn = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0)
             dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, dbounds)
             v = constraint_values(problem, Xn, Un, params, t0)
-            Gdz, Gdzf = _mv(lin.G, dz), _mv(lin.Gf, dzf)
-            s = du.s - alpha * _primal_residual(lin.g, du.s) - Gdz
-            sf = du.sf - alpha * _primal_residual(lin.gf, du.sf) - Gdzf
-            y = du.y + (alpha * _centring(lin.g, du.s, du.y, barrier) + du.y * Gdz) / du.s
-            yf = du.yf + (alpha * _centring(lin.gf, du.sf, du.yf, barrier) + du.yf * Gdzf) / du.sf
-            y, yf = jnp.maximum(y, (1 - tau) * du.y), jnp.maximum(yf, (1 - tau) * du.yf)
+            # The slack of a constraint that the new point meets by more than the linear
+            # model says is raised to -g (a "magic step": g + s and -mu log s both fall).
+            s = jnp.maximum(du.s + alpha * ds, -v.inequality)
+            sf = jnp.maximum(du.sf + alpha * dsf, -v.final_inequality)
             # IPOPT's safeguard: keep s y within a factor kappa_sigma of mu.
             ks = 1e10
-            y = jnp.clip(y, barrier / (ks * s), ks * barrier / jnp.where(s > 0, s, 1.0))
-            yf = jnp.clip(yf, barrier / (ks * sf), ks * barrier / jnp.where(sf > 0, sf, 1.0))
-            lam = du.lam + rho * (alpha * _round_off_zero(lin.h) + _mv(lin.C, dz))
-            lamf = du.lamf + rho * (alpha * _round_off_zero(lin.hf) + _mv(lin.Cf, dzf))
-            inside = jnp.all(s >= (1 - tau) * du.s) & jnp.all(sf >= (1 - tau) * du.sf)
             s_safe = jnp.where(s > 0, s, 1.0)
             sf_safe = jnp.where(sf > 0, sf, 1.0)
-            theta, phi = _merit(Jn, v.inequality, v.equality, v.final_inequality, v.final_equality, s_safe,
-                                sf_safe, barrier, du, rho)
+            y = jnp.clip(y_step, barrier / (ks * s_safe), ks * barrier / s_safe)
+            yf = jnp.clip(yf_step, barrier / (ks * sf_safe), ks * barrier / sf_safe)
+            lam = du.lam + rho * (alpha * _round_off_zero(lin.h) + _mv(lin.C, dz))
+            lamf = du.lamf + rho * (alpha * _round_off_zero(lin.hf) + _mv(lin.Cf, dzf))
+            inside = jnp.all(s > 0) & jnp.all(sf > 0)  # s >= (1 - tau) s: alpha <= alpha_s
+            theta, phi = _merit(Jn, v.inequality, v.equality, v.final_inequality, v.final_equality, s_safe, sf_safe,
+                                barrier, du, rho)
             finite = jnp.isfinite(theta) & jnp.isfinite(phi) & jnp.all(jnp.isfinite(Xn))
             for a in (y, yf, lam, lamf):
                 finite = finite & jnp.all(jnp.isfinite(a))
@@ -605,14 +640,15 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         status = jnp.where(too_regularized, Status.REGULARIZATION_LIMIT, status).astype(jnp.int32)
         done = converged | too_regularized | (iteration >= options.max_iterations)
         h = c.history
+        a_taken = alpha_s * alphas[i]
         j = jnp.minimum(c.iteration, options.max_iterations - 1)
         record = ~converged
         history = History(
             cost=h.cost.at[j].set(jnp.where(record, jnp.where(accepted, Jn, c.cost), h.cost[j])),
             mu=h.mu.at[j].set(jnp.where(record, c.reg, h.mu[j])),
-            alpha=h.alpha.at[j].set(jnp.where(record & accepted, alphas[i], h.alpha[j])),
+            alpha=h.alpha.at[j].set(jnp.where(record & accepted, a_taken, h.alpha[j])),
             expected_reduction=h.expected_reduction.at[j].set(
-                jnp.where(record, -(alphas[i] * bp.dV1 + alphas[i] ** 2 * bp.dV2), h.expected_reduction[j])),
+                jnp.where(record, -(a_taken * bp.dV1 + a_taken**2 * bp.dV2), h.expected_reduction[j])),
             actual_reduction=h.actual_reduction.at[j].set(
                 jnp.where(record & accepted, c.cost - Jn, h.actual_reduction[j])),
             accepted=h.accepted.at[j].set(jnp.where(record, accepted, h.accepted[j])),
