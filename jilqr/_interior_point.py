@@ -53,7 +53,7 @@ a line search scaled by alpha_s with the dual step alpha_y and the slack reset t
 J 2.0178 against IPOPT's 1.8769: below both obstacles instead of between them).
 
 The barrier follows IPOPT's monotone rule: once the barrier subproblem's KKT error E_mu
-(scaled dual residual, primal residual, centrality |s y - mu|) is at most kappa_eps mu,
+(scaled dual residual, primal residual, centrality |s y - mu|) is at most kappa_eps mu (30),
 mu <- max(tol / 10, min(kappa_mu mu, mu^theta_mu)) (0.2 and 1.5, IPOPT's), repeatedly
 within one iteration while the test holds. The solve converges when E_0 <= tol. The dual
 residual comes from the costates of the current trajectory (a backward scan of

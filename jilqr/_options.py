@@ -219,7 +219,10 @@ class InteriorPointOptions:
             ``max(tol, 100 eps)`` (eps of the dtype: 1.2e-5 in float32).
         barrier_init: The first barrier weight mu (0.1, IPOPT's).
         kappa_eps: The barrier subproblem counts as solved when its KKT error is at most
-            ``kappa_eps * mu`` (10, IPOPT's).
+            ``kappa_eps * mu`` (30; IPOPT's is 10). Measured (benchmarks/bench_constraints.py,
+            iterations on its six problems, IPOPT 23, 234, 31, 24, 39, 17): 3 gives 22, 54, 33,
+            30, 39, 35; 10 gives 22, 54, 13, 26, 14, 30; 30 gives 22, 58, 18, 26, 23, 24;
+            100 gives 22, 62, 16, 28, 34 (at 4.5e-4 from the minimum), 22.
         kappa_mu: mu <- min(kappa_mu mu, mu^theta_mu) (0.2, IPOPT's).
         theta_mu: See `kappa_mu` (1.5, IPOPT's): superlinear decrease.
         tau_min: Fraction to the boundary: ``tau = max(tau_min, 1 - mu)`` (0.99).
@@ -238,10 +241,10 @@ class InteriorPointOptions:
             ``"exact"``: ``"constraints"`` plus the dynamics' second derivatives times the
             costates (as ``Options(hessian="exact")``), with the same fallback. Measured
             (benchmarks/bench_constraints.py, iterations on its six problems):
-            ``"gauss-newton"`` 58, 133, 13, 35, 25, 37; ``"constraints"`` 36, 106, 13, 32,
-            21, 31, each at IPOPT's minimum; ``"exact"`` 40, 93, 13, 27, 21, 28, but the
-            two-obstacle unicycle then ends in another local minimum and each iteration
-            costs the dynamics' Hessians.
+            ``"gauss-newton"`` 28, 60, 18, 26, 17, 30; ``"constraints"`` 22, 58, 18, 26,
+            23, 24; ``"exact"`` 22, 200 (no convergence), 18, 63, 23, 110, and each iteration
+            costs the dynamics' Hessians. With the first two the two-obstacle unicycle ends
+            in its other local minimum (J 2.0178 against IPOPT's 1.8769).
 
     Raises:
         ValueError: A value out of range or an unknown `hessian`.
@@ -249,7 +252,7 @@ class InteriorPointOptions:
 
     tol: float = 1e-8
     barrier_init: float = 0.1
-    kappa_eps: float = 10.0
+    kappa_eps: float = 30.0
     kappa_mu: float = 0.2
     theta_mu: float = 1.5
     tau_min: float = 0.99
