@@ -49,8 +49,9 @@ Measured (benchmarks/bench_constraints.py, iterations on its six problems, IPOPT
 31, 24, 39, 17): the earlier forward pass, which tried the alphas 1, 0.5, ... against the
 slack bound and held each dual component at (1 - tau) y, took 36, 106, 13, 32, 21, 31;
 a line search scaled by alpha_s with the dual step alpha_y and the slack reset takes 22,
-54, 13, 26, 14, 30 (the two-obstacle unicycle then ends in its other local minimum,
-J 2.0178 against IPOPT's 1.8769: below both obstacles instead of between them).
+54, 13, 26, 14, 30 at kappa_eps 10 and 22, 58, 18, 26, 23, 24 at 30 (the two-obstacle
+unicycle then ends in its other local minimum, J 2.0212 against IPOPT's 1.8769: below both
+obstacles instead of between them).
 
 The barrier follows IPOPT's monotone rule: once the barrier subproblem's KKT error E_mu
 (scaled dual residual, primal residual, centrality |s y - mu|) is at most kappa_eps mu (30),

@@ -244,7 +244,7 @@ class InteriorPointOptions:
             ``"gauss-newton"`` 28, 60, 18, 26, 17, 30; ``"constraints"`` 22, 58, 18, 26,
             23, 24; ``"exact"`` 22, 200 (no convergence), 18, 63, 23, 110, and each iteration
             costs the dynamics' Hessians. With the first two the two-obstacle unicycle ends
-            in its other local minimum (J 2.0178 against IPOPT's 1.8769).
+            in its other local minimum (J 2.0212 against IPOPT's 1.8769).
 
     Raises:
         ValueError: A value out of range or an unknown `hessian`.
