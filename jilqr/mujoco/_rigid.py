@@ -896,7 +896,7 @@ class RigidBackend:
         """`qacc` with the other analytical rule: each tangent direction costs one residual
         tangent (`qacc`'s rule forms the 2 nv + nu Jacobian columns once per point and applies
         them). Cheaper for a single `jax.jvp`; `qacc`'s is faster under `jax.jacfwd` of a
-        whole stage (1.6 against 2.1 ms for 100 Panda stages, benchmarks/bench_rigid.py)."""
+        whole stage (1.7 against 2.6 ms for 100 Panda stages, benchmarks/bench_rigid.py)."""
         return _qacc_vector_rule(self, *self._inputs(params, qpos, qvel, ctrl, diag))
 
     def qacc_derivatives(self, params: RigidParams, qpos, qvel, ctrl, diag=None):
