@@ -6,10 +6,12 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
+import functools
 import io
 import warnings
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -81,7 +83,14 @@ class MJXBackend:
 
     def qacc(self, params, qpos, qvel, ctrl, diag=None):
         """(nv,) accelerations of ``mjx.forward``; with `diag` (nv,), those of
-        ``(M + diag(diag)) qacc = M qacc_forward`` (the implicit integrators' velocity step)."""
+        ``(M + diag(diag)) qacc = M qacc_forward`` (the implicit integrators' velocity step).
+
+        A `jax.jit` of its own: a solve uses the dynamics several times (the first rollout,
+        the line search, the derivatives), and MJX is traced once for all of them instead
+        of once per use (the jitted function's trace is reused; vmap and jvp transform it)."""
+        return _qacc(self, params, qpos, qvel, ctrl, diag)
+
+    def _qacc(self, params, qpos, qvel, ctrl, diag):
         m = self._model(params)
         ctrl = clip_closed(ctrl, jnp.asarray(self.ctrl_lo, ctrl.dtype), jnp.asarray(self.ctrl_hi, ctrl.dtype))
         d = mjx.forward(m, mjx.make_data(m).replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
@@ -92,8 +101,21 @@ class MJXBackend:
         return jnp.linalg.solve(M + jnp.diag(diag), M @ qacc)
 
     def kinematics(self, params, qpos) -> Kinematics:
+        """Body and site poses of ``mjx.kinematics`` (jitted on its own, as `qacc`)."""
+        return _kinematics(self, params, qpos)
+
+    def _kinematics(self, params, qpos) -> Kinematics:
         m = self._model(params)
         d = mjx.kinematics(m, mjx.make_data(m).replace(qpos=qpos))
         dt = qpos.dtype
         return Kinematics(d.xpos.astype(dt), d.xmat.astype(dt), d.site_xpos.astype(dt), d.site_xmat.astype(dt))
 
+
+@functools.partial(jax.jit, static_argnums=0)
+def _qacc(backend: MJXBackend, params, qpos, qvel, ctrl, diag):
+    return backend._qacc(params, qpos, qvel, ctrl, diag)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _kinematics(backend: MJXBackend, params, qpos):
+    return backend._kinematics(params, qpos)
