@@ -210,6 +210,22 @@ def test_staged_and_sequential_line_searches_match_parallel(pendulum, line_searc
     np.testing.assert_allclose(a.U, b.U, rtol=1e-10, atol=1e-12)
 
 
+def test_sequential_line_search_in_float32():
+    """Float32 inputs stay float32 through the sequential search's while_loop (its index and
+    flags beside the rollout), with bounds and gaps; the solve converges as the parallel
+    search's does, to the same cost within float32 round-off."""
+    p = pendulum_params(jnp.float32)
+    X = jnp.zeros((41, 2), jnp.float32).at[:, 0].set(jnp.linspace(0.0, 3.0, 41, dtype=jnp.float32))
+    U = jnp.zeros((40, 1), jnp.float32)
+    opts = jilqr.Options(max_iterations=100, shooting="multiple")
+    out = {ls: jilqr.solve_from(PENDULUM, X, U, p, opts.replace(line_search=ls), bounds=(-2.0, 2.0))
+           for ls in ("parallel", "sequential")}
+    seq, par = out["sequential"], out["parallel"]
+    assert seq.U.dtype == seq.X.dtype == seq.cost.dtype == jnp.float32
+    assert seq.status_name == par.status_name == "converged"
+    np.testing.assert_allclose(float(seq.cost), float(par.cost), rtol=1e-5)
+
+
 # --------------------------------------------------------------------------- bad input
 
 
