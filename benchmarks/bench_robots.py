@@ -186,8 +186,10 @@ def jilqr_history(sol):
 # ----------------------------------------------------------------------------- Crocoddyl side
 
 
-def crocoddyl_panda(x0, target, bounds):
-    """(pinocchio model, Crocoddyl ShootingProblem, frame id, the running model)."""
+def crocoddyl_panda(x0, target, bounds, w_goal=W_GOAL, w_final=W_FINAL):
+    """(pinocchio model, Crocoddyl ShootingProblem, frame id, the first running model).
+
+    `target` is the hand's (3,) target, or (N + 1, 3) targets, one per node (tracking)."""
     import crocoddyl
     import pinocchio as pin
 
@@ -199,11 +201,13 @@ def crocoddyl_panda(x0, target, bounds):
     state = crocoddyl.StateMultibody(pm)
     actuation = crocoddyl.ActuationModelFull(state)
     nu = actuation.nu
+    targets = np.broadcast_to(np.asarray(target, float), (N + 1, 3))
 
-    def action(terminal: bool):
+    def action(i: int):
+        terminal = i == N
         costs = crocoddyl.CostModelSum(state, nu)
-        goal = crocoddyl.ResidualModelFrameTranslation(state, fid, np.asarray(target), nu)
-        costs.addCost("goal", crocoddyl.CostModelResidual(state, goal), W_FINAL if terminal else W_GOAL)
+        goal = crocoddyl.ResidualModelFrameTranslation(state, fid, targets[i].copy(), nu)
+        costs.addCost("goal", crocoddyl.CostModelResidual(state, goal), w_final if terminal else w_goal)
         costs.addCost("xreg", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelState(state, x0, nu)), W_STATE)
         if not terminal:
             costs.addCost("ureg", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControl(state, nu)), W_CTRL)
@@ -213,10 +217,11 @@ def crocoddyl_panda(x0, target, bounds):
             iam.u_lb, iam.u_ub = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
         return iam
 
-    running = action(False)
-    problem = crocoddyl.ShootingProblem(np.asarray(x0), [running] * N, action(True))
+    # one target: one running model for every node (its data are per node anyway)
+    running = [action(0)] * N if np.ndim(target) == 1 else [action(i) for i in range(N)]
+    problem = crocoddyl.ShootingProblem(np.asarray(x0), running, action(N))
     problem.nthreads = 1
-    return pm, problem, fid, running
+    return pm, problem, fid, running[0]
 
 
 def crocoddyl_candidates(problem, x0, u_gravity):
@@ -485,7 +490,6 @@ def tracking(rounds: int, mpc_steps: int = 200, horizon: int = 40) -> dict:
     """The hand along a circle (`track_reference`): the offline solve over N stages against
     Crocoddyl FDDP (per-node references), and MPC on MuJoCo C as the plant."""
     import crocoddyl
-    import pinocchio as pin
 
     model, _ = jilqr_panda("rigid")
     x0 = np.concatenate([Q0, np.zeros(7)])
@@ -512,30 +516,8 @@ def tracking(rounds: int, mpc_steps: int = 200, horizon: int = 40) -> dict:
     sol = jax.block_until_ready(solve(Xs, zeros))
     first = time.perf_counter() - t
 
-    full = pin.buildModelFromUrdf(panda_urdf())
-    pm = pin.buildReducedModel(full, [full.getJointId(n) for n in LOCK], pin.neutral(full))
-    pm.damping[:] = 0.0
-    pm.armature[:] = 0.0
-    fid = pm.getFrameId(HAND)
-    state = crocoddyl.StateMultibody(pm)
-    actuation = crocoddyl.ActuationModelFull(state)
-    nu = actuation.nu
-
-    def action(i, terminal=False):
-        costs = crocoddyl.CostModelSum(state, nu)
-        goal = crocoddyl.ResidualModelFrameTranslation(state, fid, ref_np[i], nu)
-        costs.addCost("goal", crocoddyl.CostModelResidual(state, goal), W_TRACK_FINAL if terminal else W_TRACK)
-        costs.addCost("xreg", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelState(state, x0, nu)), W_STATE)
-        if not terminal:
-            costs.addCost("ureg", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControl(state, nu)), W_CTRL)
-        dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
-        iam = crocoddyl.IntegratedActionModelEuler(dam, 0.0 if terminal else DT)
-        if not terminal:
-            iam.u_lb, iam.u_ub = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
-        return iam
-
-    cproblem = crocoddyl.ShootingProblem(x0, [action(i) for i in range(N)], action(N, True))
-    cproblem.nthreads = 1
+    _, cproblem, _, _ = crocoddyl_panda(x0, ref_np[: N + 1], bounds, w_goal=W_TRACK, w_final=W_TRACK_FINAL)
+    nu = model.nu
 
     def crocoddyl_solve():
         solver = crocoddyl.SolverFDDP(cproblem)
