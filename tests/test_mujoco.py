@@ -5,6 +5,7 @@ and the hand-written cart-pole and acrobot equations. Plus the loader's rules (c
 locked joints, meshes, notes) and its errors. MJX compiles slowly on the CPU: its programs
 here are few and small."""
 
+import copy
 import os
 import sysconfig
 
@@ -775,3 +776,31 @@ def test_gauss_newton_of_several_arguments(rows):
     np.testing.assert_allclose(np.asarray(jax.grad(cost)(jnp.asarray(z))), np.asarray(jax.grad(plain)(jnp.asarray(z))),
                                atol=1e-14)
     np.testing.assert_allclose(float(cost(jnp.asarray(z))), float(plain(jnp.asarray(z))), rtol=1e-15)
+
+
+UNDAMPED = IMPLICITFAST.replace('integrator="implicitfast"', 'integrator="Euler"').replace(
+    ' damping="0.3"', "").replace(' damping="0.1"', "").replace(' damping="1"', "")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_damping_given_in_params_is_implicit_like_mujocos(backend):
+    """A model without damping, given damping through `params`: MuJoCo's Euler decides on
+    implicit damping from the damping it steps with, so the judge is mj_step on the model
+    with that damping written into it (50 steps). With the damping of the loaded model
+    deciding instead, the step is explicit and misses by far more than 1e-10."""
+    model = jm.load(UNDAMPED, backend=backend)
+    assert not np.any(model.mj_model.dof_damping > 0)
+    damping = np.array([0.3, 0.1, 1.0])
+    params = model.default_params()._replace(dof_damping=jnp.asarray(damping))
+    m = copy.deepcopy(model.mj_model)
+    m.dof_damping[:] = damping
+    d = random_state(m, np.random.default_rng(9))
+    x0 = np.concatenate([d.qpos, d.qvel])
+    U = np.random.default_rng(10).uniform(-1, 1, (50, m.nu))
+    run = jax.jit(lambda x0, U, p: jax.lax.scan(lambda x, u: (model.step(x, u, p),) * 2, x0, U)[1])
+    X = np.asarray(run(jnp.asarray(x0), jnp.asarray(U), params))
+    np.testing.assert_allclose(X, _mj_rollout(m, d, U), atol=1e-10, rtol=0)
+    # without damping in params the step is MuJoCo's explicit Euler on the undamped model
+    d0 = random_state(model.mj_model, np.random.default_rng(9))
+    X0 = np.asarray(run(jnp.asarray(x0), jnp.asarray(U), model.default_params()))
+    np.testing.assert_allclose(X0, _mj_rollout(model.mj_model, d0, U), atol=1e-10, rtol=0)

@@ -98,7 +98,8 @@ class MJXBackend:
         if diag is None:
             return qacc
         M = mjx.full_m(m, d).astype(qvel.dtype)
-        return jnp.linalg.solve(M + jnp.diag(diag), M @ qacc)
+        # a zero diag (an undamped model's Euler step) is the explicit step: qacc itself
+        return jnp.where(jnp.any(diag != 0), jnp.linalg.solve(M + jnp.diag(diag), M @ qacc), qacc)
 
     def kinematics(self, params, qpos) -> Kinematics:
         """Body and site poses of ``mjx.kinematics`` (jitted on its own, as `qacc`)."""

@@ -179,9 +179,12 @@ class Model:
             damping = jnp.zeros_like(damping)
         kind = self.integrator
         if kind == "Euler":
-            if dis & int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP) or not np.any(np.asarray(m.dof_damping) > 0):
+            if dis & int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP):
                 return None
-            return h * damping
+            # MuJoCo's Euler is implicit in the damping when some dof has damping > 0: decided
+            # on the damping it steps with, which `params` may give to an undamped model. A zero
+            # diag leaves the step explicit (the backends' qacc is then the explicit one).
+            return jnp.where(jnp.any(damping > 0), h * damping, jnp.zeros_like(damping))
         if kind == "implicitfast":
             extra = np.zeros(self.nv)
             for a in range(self.nu):
