@@ -6,7 +6,9 @@ derivative choice.
         [--line-search parallel sequential]
 
 Each combination runs in a fresh subprocess (nothing cached between them) and prints trace
-and compile seconds, iterations and the final cost. Cited by docs/guide/mujoco.md.
+and compile seconds, iterations and the final cost. ``--pieces`` instead compiles the parts
+on their own: MJX's accelerations over the 50 stages (vmap), their `jax.jacfwd`, and the
+uses of the dynamics inside one solve's program. Cited by docs/guide/mujoco.md.
 """
 
 from __future__ import annotations
@@ -57,15 +59,53 @@ def one(backend: str, derivatives: str, line_search: str) -> dict:
             "cost": float(sol.cost)}
 
 
+def pieces() -> list[dict]:
+    """Trace and compile seconds of the dynamics alone, and how often a solve's program holds them."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import gymnasium
+    import jax.numpy as jnp
+
+    import jilqr
+    import jilqr.mujoco as jm
+
+    path = os.path.join(os.path.dirname(gymnasium.__file__), "envs", "mujoco", "assets", "reacher.xml")
+    model = jm.load(path, backend="mjx")
+    X = jnp.tile(model.state(), (50, 1))
+    U = jnp.zeros((50, model.nu))
+    out = []
+    for name, f in [("step, vmap over 50 stages", jax.vmap(model.step)),
+                    ("jacfwd of step, vmap over 50 stages", jax.vmap(jax.jacfwd(model.step, (0, 1)))),
+                    ("rollout (scan of step)", lambda X, U: jax.lax.scan(lambda x, u: (model.step(x, u),) * 2,
+                                                                         X[0], U)[1])]:
+        t = time.perf_counter()
+        lowered = jax.jit(f).lower(X, U)
+        trace = time.perf_counter() - t
+        t = time.perf_counter()
+        lowered.compile()
+        out.append({"piece": name, "trace_s": trace, "compile_s": time.perf_counter() - t})
+        print(json.dumps(out[-1]), flush=True)
+    problem = model.problem(lambda x, u, p: jnp.sum(u * u), lambda x, p: jnp.sum(x * x))
+    text = jax.jit(lambda x0: jilqr.solve(problem, x0, U, None, jilqr.Options())).lower(X[0]).as_text()
+    out.append({"piece": "uses of MJX's forward in one default solve", "count": text.count("call @_qacc")})
+    print(json.dumps(out[-1]), flush=True)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--backend", default="mjx", choices=("mjx", "rigid"))
     ap.add_argument("--derivatives", nargs="+", default=["autodiff", "fd"])
     ap.add_argument("--line-search", nargs="+", default=["parallel", "sequential"])
+    ap.add_argument("--pieces", action="store_true", help="the dynamics' own compile times instead")
     ap.add_argument("--one", nargs=3, metavar=("BACKEND", "DERIVATIVES", "LINE_SEARCH"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.one:
         print(json.dumps(one(*a.one)))
+        return
+    if a.pieces:
+        pieces()
         return
     for d, ls in itertools.product(a.derivatives, a.line_search):
         out = subprocess.run([sys.executable, os.path.abspath(__file__), "--one", a.backend, d, ls],
