@@ -12,8 +12,10 @@ equalities, exact Hessians, ``tol=1e-10``), started from the rollout of the same
 problems are written once over a small operator shim (`_JNP`, `_CAS`), so that jilqr and
 IPOPT see the same functions. Iterations, cost, violation (of the returned inputs' own
 rollout) and warm wall time (median of round-robin calls, `jax.block_until_ready`; IPOPT's
-solver object is built once, outside the timing). Every problem is float64. Public API only.
-The ``--schedules`` run is the earlier study of the augmented Lagrangian's schedules.
+solver object is built once, outside the timing). A second table starts all three from the
+states interpolated linearly from x0 to the goal, with U0 (jilqr's two in multiple shooting,
+`solve_from`). Every problem is float64. Public API only. The ``--schedules`` run is the
+earlier study of the augmented Lagrangian's schedules.
 """
 
 from __future__ import annotations
@@ -444,7 +446,11 @@ METHODS = {"interior point": jilqr.Options(constraints=jilqr.InteriorPointOption
            "ALOptions()": jilqr.Options(tol=1e-8, constraints=jilqr.ALOptions())}
 
 
-def run_methods(quick: bool = False, rounds: int = 9):
+def run_methods(quick: bool = False, rounds: int = 9, interpolated: bool = False):
+    """The three methods from the rollout of U0 (single shooting; IPOPT from the line of
+    states where it fails from the rollout), or with `interpolated` all three from the
+    states interpolated linearly from x0 to the goal with U0 (jilqr's methods in multiple
+    shooting, `solve_from`: the very start of IPOPT's NLP)."""
     rows = []
     cases = method_cases()
     if quick:
@@ -452,12 +458,20 @@ def run_methods(quick: bool = False, rounds: int = 9):
     for case in cases:
         problem = jilqr_problem(case)
         x0, U0 = jnp.asarray(case.x0), jnp.asarray(case.U0)
-        candidates = {}
-        for label, opts in METHODS.items():
-            candidates[label] = (lambda opts: lambda: jilqr.solve(problem, x0, U0, None, opts).U)(opts)
         solve_ip, w0, w0_line, unpack = ipopt_solver(case)
-        first_status = solve_ip(w0)[2]
-        start = "rollout" if first_status == "Solve_Succeeded" else "interpolated"
+        methods = {k: v.replace(shooting="multiple") if interpolated else v for k, v in METHODS.items()}
+        X_line = jnp.asarray(unpack(w0_line)[0])
+
+        def solve_jilqr(opts):
+            if interpolated:
+                return jilqr.solve_from(problem, X_line, U0, None, opts)
+            return jilqr.solve(problem, x0, U0, None, opts)
+
+        candidates = {}
+        for label, opts in methods.items():
+            candidates[label] = (lambda opts: lambda: solve_jilqr(opts).U)(opts)
+        first_status = solve_ip(w0_line if interpolated else w0)[2]
+        start = "rollout" if first_status == "Solve_Succeeded" and not interpolated else "interpolated"
         w_start = w0 if start == "rollout" else w0_line
         candidates["IPOPT"] = lambda: solve_ip(w_start)[0]
         rr = round_robin(candidates, rounds=rounds)  # interleaved: the same machine load for all three
@@ -470,7 +484,7 @@ def run_methods(quick: bool = False, rounds: int = 9):
                 row = {"status": status, "iterations": iters, "start": start, "status_from_rollout": first_status}
                 ref = cost
             else:
-                sol = jilqr.solve(problem, x0, U0, None, METHODS[label])
+                sol = solve_jilqr(methods[label])
                 viol, cost = _violation_and_cost(problem, x0, sol.U)
                 row = {"status": jilqr.Status.name_of(sol.status), "iterations": int(sol.iterations)}
             rows.append({"problem": case.name, "method": label, **row, "violation": viol, "cost": cost,
@@ -506,9 +520,12 @@ def main():
         print(table(rows))
         return
     rows = run_methods(args.quick)
+    interpolated = run_methods(args.quick, interpolated=True)
     mpc = {"interior point": mpc_warm(al=jilqr.InteriorPointOptions()), "ALOptions()": mpc_warm()}
-    write_result(args.out or "bench_constraints.json", {"methods": rows, "mpc": mpc})
+    write_result(args.out or "bench_constraints.json", {"methods": rows, "interpolated": interpolated, "mpc": mpc})
     print(methods_table(rows))
+    print("\nFrom the interpolated states (jilqr in multiple shooting):")
+    print(methods_table(interpolated))
 
 
 if __name__ == "__main__":

@@ -68,6 +68,12 @@ rest of the barrier phase. Input `bounds` become 2 m more stage inequalities of 
 iteration (`_with_bound_rows`), not the box QP: its clamped steps are not the Newton step of
 the KKT system, and with active bounds the iteration cycled.
 
+In multiple shooting (``Options(shooting="multiple")``, `jilqr._shooting`) the iterate keeps
+the gaps c of its states: the backward pass takes them as the affine terms of its stages,
+the linear model's step has dx_{i+1} = f_z dz_i + alpha c_i, the forward pass closes them by
+alpha, their |c| joins theta and the primal residual, and so only a gap-free point can
+converge. A gap-free start takes the very steps of single shooting.
+
 On a state manifold every Jacobian is taken in the tangent space (the constraint functions
 composed with the retraction at dz = 0, as `_derivatives` does for the costs).
 """
@@ -87,6 +93,8 @@ from ._iterate import _decrease_mu, _increase_mu
 from ._line_search import forward_pass
 from ._options import InteriorPointOptions, Options
 from ._problem import Problem, stage_times, trajectory_cost
+from ._shooting import gaps as iterate_gaps
+from ._shooting import largest_gap
 from ._solution import ConstraintInfo, History, Multipliers, Solution, Status
 
 _FILTER = 32  # entries of the line search's filter (a ring; the oldest is overwritten)
@@ -137,6 +145,7 @@ class _Carry(NamedTuple):
     status: jax.Array
     done: jax.Array
     history: History
+    gaps: jax.Array | None  # multiple shooting: the (N, n) gaps of (X, U); None in single shooting
 
 
 def _local_stage(problem: Problem, params):
@@ -231,8 +240,9 @@ def _costate_residual(d: Derivatives, lin: _Linearized, du: _Duals):
     return r
 
 
-def _linear_step(f_z, K, k, alpha, dbounds):
-    """The step dz(alpha) of the linearized dynamics, dx_{i+1} = f_z dz_i with
+def _linear_step(f_z, K, k, alpha, dbounds, gaps=None):
+    """The step dz(alpha) of the linearized dynamics, dx_{i+1} = f_z dz_i (+ alpha c_i with
+    the gaps c of multiple shooting, which the forward pass closes by alpha) with
     du_i = alpha k_i + K_i dx_i (clipped to the step bounds): the Newton step that the duals
     and slacks follow. Taken from the linear model rather than from the rollout's
     difference of states, whose round-off (eps |x|) the factor y / s of an active
@@ -240,34 +250,36 @@ def _linear_step(f_z, K, k, alpha, dbounds):
     nt = f_z.shape[1]
 
     def step(dx, inputs):
-        F, K_i, k_i, b = inputs
+        F, K_i, k_i, b, c_i = inputs
         du = alpha * k_i + jnp.sum(K_i * dx[None, :], axis=1)
         if b is not None:
             du = jnp.clip(du, b[0], b[1])
         dz = jnp.concatenate([dx, du])
-        return jnp.sum(F * dz[None, :], axis=1), dz
+        nxt = jnp.sum(F * dz[None, :], axis=1)
+        return (nxt if c_i is None else nxt + alpha * c_i), dz
 
-    dxN, dz = jax.lax.scan(step, jnp.zeros((nt,), f_z.dtype), (f_z, K, k, dbounds))
+    dxN, dz = jax.lax.scan(step, jnp.zeros((nt,), f_z.dtype), (f_z, K, k, dbounds, gaps))
     return dz, dxN
 
 
-def _primal_error(lin: _Linearized, du: _Duals):
-    """max |g + s|, |h| over every stage and x_N."""
-    parts = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf]
+def _primal_error(lin: _Linearized, du: _Duals, gaps=None):
+    """max |g + s|, |h| over every stage and x_N (and the gaps' |c| in multiple shooting)."""
+    parts = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf] + ([] if gaps is None else [gaps])
     one = jnp.zeros((1,), lin.g.dtype)
     return jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts]))
 
 
-def _kkt_errors(d, lin, du: _Duals, U=None, bounds=None):
+def _kkt_errors(d, lin, du: _Duals, U=None, bounds=None, gaps=None):
     """``E(mu)``: IPOPT's scaled KKT error of the barrier problem of weight mu (E(0): of the
     original problem); the dual and primal parts are computed once, here. With input
     `bounds`, a component on its bound counts only the part of its dual residual that the
-    bound's multiplier cannot take (the projected gradient)."""
+    bound's multiplier cannot take (the projected gradient). The gaps of multiple shooting
+    are the dynamics' primal residual."""
     r_d = _costate_residual(d, lin, du)
     if bounds is not None:
         r_d = jnp.where((U <= bounds[0]) & (r_d > 0), 0.0, r_d)
         r_d = jnp.where((U >= bounds[1]) & (r_d < 0), 0.0, r_d)
-    parts_p = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf]
+    parts_p = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf] + ([] if gaps is None else [gaps])
     dtype = r_d.dtype
     one = jnp.zeros((1,), dtype)
     E_p = jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts_p]))
@@ -341,12 +353,15 @@ def _condensed(problem, X, U, params, t0, d: Derivatives, lin: _Linearized, du: 
                        lf_xx=0.5 * (Hf + Hf.T))
 
 
-def _merit(cost, g, h, gf, hf, s, sf, barrier, du: _Duals, rho):
-    """(theta, phi) of the filter: theta = sum |g + s|, the inequalities' residual (their
-    linearization is exact in the step); phi = J - mu sum log s + lam^T h + rho / 2 |h|^2,
+def _merit(cost, g, h, gf, hf, s, sf, barrier, du: _Duals, rho, gaps=None):
+    """(theta, phi) of the filter: theta = sum |g + s| (+ sum |c| over the gaps of multiple
+    shooting), the inequalities' (and the dynamics') residual (their linearization is exact
+    in the step); phi = J - mu sum log s + lam^T h + rho / 2 |h|^2,
     the barrier cost with the equalities' augmented Lagrangian at the multipliers of the
     step (the function whose Newton step the equality part of the step is)."""
     theta = jnp.sum(jnp.abs(g + s)) + jnp.sum(jnp.abs(gf + sf))
+    if gaps is not None:
+        theta = theta + jnp.sum(jnp.abs(gaps))
     phi = (cost - barrier * (jnp.sum(jnp.log(s)) + jnp.sum(jnp.log(sf))) + jnp.sum(du.lam * h)
            + jnp.sum(du.lamf * hf) + 0.5 * rho * (jnp.sum(h * h) + jnp.sum(hf * hf)))
     return theta, phi
@@ -458,10 +473,6 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     if bounds is not None:
         return _bounded(problem, X, U, params, options, bounds, t0, multipliers, penalties,
                         {"mu": mu, "start_ok": start_ok, "active": active, "barrier": barrier})
-    if options.shooting == "multiple":
-        raise NotImplementedError(
-            "jilqr: InteriorPointOptions does not support Options(shooting='multiple') yet (the slack "
-            "recovery of the forward pass assumes rollouts); use shooting='single' or ALOptions")
     if options.backward_pass == "parallel":
         raise NotImplementedError("jilqr: InteriorPointOptions needs backward_pass='sequential'")
     exact = ip.hessian == "exact"  # the dynamics' curvature too
@@ -497,6 +508,11 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     ok0 = jnp.isfinite(cost) & jnp.all(jnp.isfinite(X))
     if start_ok is not None:
         ok0 = ok0 & start_ok
+    gaps0 = None
+    if options.shooting == "multiple":  # (X, U) keeps its gaps, closed by the forward pass (`_shooting`)
+        gaps0 = iterate_gaps(problem, X, U, params, t0)
+        ok0 = ok0 & jnp.all(jnp.isfinite(gaps0))
+        gaps0 = jnp.where(ok0, gaps0, 0.0)
     reg0 = jnp.asarray(options.mu_init if mu is None else mu, dtype)
     lin_shape = jax.eval_shape(lambda X, U, p: linearize(problem, X, U, p, t0), X, U, params)
     der_shape = jax.eval_shape(lambda X, U, p: derivatives(problem, X, U, p, t0), X, U, params)
@@ -509,7 +525,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype), gauss_newton=jnp.array(False),
         iteration=jnp.asarray(0, jnp.int32),
         status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
-        done=~ok0 if active is None else ~ok0 | ~active, history=History.empty(options.max_iterations, dtype))
+        done=~ok0 if active is None else ~ok0 | ~active, history=History.empty(options.max_iterations, dtype),
+        gaps=gaps0)
     alphas = jnp.asarray(options.alphas, dtype)
     second_fn = dynamics_curvature(problem, params, n) if exact else None
 
@@ -520,7 +537,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         du = c.duals
         # The barrier schedule (IPOPT's monotone rule), at most a few updates per iteration.
         barrier, updates = c.barrier, c.updates
-        kkt_error = _kkt_errors(derivs, lin, du, c.U, bounds)
+        kkt_error = _kkt_errors(derivs, lin, du, c.U, bounds, c.gaps)
         E_mu, E_0 = kkt_error(barrier), kkt_error(0.0)
         fresh = jnp.array(False)
         for _ in range(4):
@@ -534,7 +551,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         # (no 10 % decrease in an iteration) with the constraints met to tol. Near an
         # active constraint y / s grows like 1 / mu, and the round-off of the condensed step
         # then left the dual residual of the disc problem at 2.5e-8 for 180 iterations.
-        E_p = _primal_error(lin, du)
+        E_p = _primal_error(lin, du, c.gaps)
         stalled = (E_0 <= 1e-6) & (E_0 >= 0.9 * c.kkt_prev) & (E_p <= tol)
         converged = (E_0 <= tol) | stalled
         filt = jnp.where(fresh, jnp.inf, c.filter)  # IPOPT resets the filter with mu
@@ -549,19 +566,20 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         cd_gn = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, False)
         gn_phase = jnp.array(True)
         if ip.hessian == "gauss-newton":
-            bp = backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp)
+            bp = backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp, gaps=c.gaps)
         else:
             cd = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, True)
             # Gauss-Newton for the rest of the barrier phase once the curvature's pass failed
             gn_phase = c.gauss_newton & ~fresh
             cd = jax.tree.map(lambda a, b: jnp.where(gn_phase, a, b), cd_gn, cd)
-            bp = backward_pass(cd, c.reg, bounds=dbounds, second_order=second, qp=options.qp)
+            bp = backward_pass(cd, c.reg, bounds=dbounds, second_order=second, qp=options.qp, gaps=c.gaps)
             curv_failed = ~bp.ok & ~gn_phase
-            bp = jax.lax.cond(curv_failed, lambda: backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp),
+            bp = jax.lax.cond(curv_failed, lambda: backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp,
+                                                                      gaps=c.gaps),
                               lambda: bp)
             gn_phase = gn_phase | curv_failed
 
-        theta0, phi0 = _merit(c.cost, lin.g, lin.h, lin.gf, lin.hf, du.s, du.sf, barrier, du, rho)
+        theta0, phi0 = _merit(c.cost, lin.g, lin.h, lin.gf, lin.hf, du.s, du.sf, barrier, du, rho, c.gaps)
         theta_max = 1e4 * jnp.maximum(1.0, theta0)
 
         # The slacks' and duals' steps are linear in alpha (so is dz(alpha) of the linear
@@ -569,7 +587,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         # most alpha_s, the largest that keeps s >= (1 - tau) s (IPOPT's alpha_max: the
         # line search tries the fractions `Options.alphas` of it); the duals take their own
         # largest step alpha_y, whatever the primal backtracking (IPOPT's alpha_z).
-        dz1, dzf1 = _linear_step(derivs.f_z, bp.K, bp.k, jnp.asarray(1.0, dtype), dbounds)
+        dz1, dzf1 = _linear_step(derivs.f_z, bp.K, bp.k, jnp.asarray(1.0, dtype), dbounds, c.gaps)
         Gdz1, Gdzf1 = _mv(lin.G, dz1), _mv(lin.Gf, dzf1)
         ds = -_primal_residual(lin.g, du.s) - Gdz1
         dsf = -_primal_residual(lin.gf, du.sf) - Gdzf1
@@ -581,8 +599,13 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
 
         def trial(frac):
             alpha = frac * alpha_s
-            Xn, Un, Jn = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0)
-            dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, dbounds)
+            if c.gaps is None:
+                Xn, Un, Jn = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0)
+                gaps_n = None
+            else:
+                Xn, Un, Jn, gaps_n = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0,
+                                                  gaps=c.gaps)
+            dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, dbounds, c.gaps)
             v = constraint_values(problem, Xn, Un, params, t0)
             # The slack of a constraint that the new point meets by more than the linear
             # model says is raised to -g (a "magic step": g + s and -mu log s both fall).
@@ -598,7 +621,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             lamf = du.lamf + rho * (alpha * _round_off_zero(lin.hf) + _mv(lin.Cf, dzf))
             inside = jnp.all(s > 0) & jnp.all(sf > 0)  # s >= (1 - tau) s: alpha <= alpha_s
             theta, phi = _merit(Jn, v.inequality, v.equality, v.final_inequality, v.final_equality, s_safe, sf_safe,
-                                barrier, du, rho)
+                                barrier, du, rho, gaps_n)
             finite = jnp.isfinite(theta) & jnp.isfinite(phi) & jnp.all(jnp.isfinite(Xn))
             for a in (y, yf, lam, lamf):
                 finite = finite & jnp.all(jnp.isfinite(a))
@@ -606,7 +629,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             better = (theta <= (1 - gamma_t) * theta0) | (phi <= phi0 - gamma_p * theta0)
             not_dominated = jnp.all((theta < filt[:, 0]) | (phi < filt[:, 1]))
             ok = inside & finite & better & not_dominated & (theta <= theta_max)
-            return ok, (Xn, Un, Jn, _Duals(s, y, lam, sf, yf, lamf), theta, phi)
+            return ok, (Xn, Un, Jn, _Duals(s, y, lam, sf, yf, lamf), theta, phi, gaps_n)
 
         # Staged, as Options(line_search="staged"): the full step first, and the parallel
         # search (vmap) over the other step sizes only where it is rejected (near the
@@ -623,7 +646,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         else:
             ok_any, pick, i = ok1, out1, jnp.asarray(0)
         found = ok_any & bp.ok
-        Xn, Un, Jn, dn, theta, phi = pick
+        Xn, Un, Jn, dn, theta, phi, gaps_n = pick
         accepted = found & ~converged
         # the filter takes the current point after a step that did not decrease phi
         add = accepted & (phi > phi0 - 1e-5 * theta0)
@@ -661,7 +684,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             reg=jnp.where(converged, c.reg, reg), delta=jnp.where(converged, c.delta, delta), filter=filt,
             filter_at=filter_at, updates=updates, kkt=E_0,
             kkt_prev=jnp.where(accepted, E_0, c.kkt_prev), gauss_newton=gn_phase, iteration=iteration,
-            status=status, done=done, history=history)
+            status=status, done=done, history=history, gaps=None if c.gaps is None else sel(gaps_n, c.gaps))
 
     c = jax.lax.while_loop(lambda c: ~c.done, body, init)
     vals = constraint_values(problem, c.X, c.U, params, t0)
@@ -679,7 +702,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
                           inner_iterations=c.iteration, slacks=slacks, barrier=c.barrier, kkt_error=c.kkt)
     return Solution(X=c.X, U=c.U, K=c.K, k=c.k, cost=trajectory_cost(problem, c.X, c.U, params, t0),
                     iterations=c.iteration, converged=status == Status.CONVERGED, status=status, mu=c.reg,
-                    history=c.history, constraints=info, gap=jnp.zeros((), dtype))
+                    history=c.history, constraints=info,
+                    gap=jnp.zeros((), dtype) if c.gaps is None else largest_gap(c.gaps))
 
 
 def ip_tangent_point(sol: Solution, bounds) -> Solution:

@@ -217,8 +217,6 @@ def test_infeasible_problem_status_finite_and_batch():
 
 def test_unsupported_and_validation():
     params = pm_params()
-    with pytest.raises(NotImplementedError, match="shooting"):
-        jilqr.solve(PM, X0_PM, pm_start(), params, IP.replace(shooting="multiple"))
     with pytest.raises(NotImplementedError, match="UnrolledAdjoint"):
         jilqr.solve(PM, X0_PM, pm_start(), params, IP, adjoint=jilqr.UnrolledAdjoint())
     with pytest.raises(ValueError, match="hessian"):
@@ -348,3 +346,52 @@ def test_gradient_matches_finite_differences(pm_solution):
     h = 1e-5
     fd = (float(cost(1.5 + h)) - float(cost(1.5 - h))) / (2 * h)
     assert abs(g - fd) <= 1e-5 * max(1.0, abs(fd)), (g, fd)
+
+
+IP_MS = IP.replace(shooting="multiple")
+
+
+def _bump_start(dtype=jnp.float64):
+    """States interpolated from x0 to the goal over a bump above the disc, zero inputs: an
+    iterate with gaps at every stage (the start of a multiple-shooting NLP)."""
+    t = jnp.linspace(0.0, 1.0, N_PM + 1, dtype=dtype)[:, None]
+    X = jnp.concatenate([1.5 * t, 0.4 * jnp.sin(jnp.pi * t), jnp.zeros((N_PM + 1, 2), dtype)], axis=1)
+    return X, jnp.zeros((N_PM, 2), dtype)
+
+
+def test_multiple_shooting_from_a_gapped_start(pm_solution):
+    """Multiple shooting from states with gaps: the gaps close, and the point meets the KKT
+    conditions rebuilt from scratch; it is the single-shooting solve's minimum. With bounds
+    too, and under vmap over two obstacle radii."""
+    params, single = pm_solution
+    X, U = _bump_start()
+    assert float(jnp.max(jnp.abs(jilqr.rollout(PM, X[0], U, params)[0] - X))) > 0.1  # a gapped start
+    sol = jilqr.solve_from(PM, X, U, params, IP_MS)
+    assert sol.status == jilqr.Status.CONVERGED, sol.message
+    assert float(sol.gap) <= 1e-10
+    np.testing.assert_allclose(np.asarray(sol.X), np.asarray(rollout(PM, X0_PM, sol.U, params)), atol=1e-10)
+    stat, comp, viol, ymin = kkt_residuals(PM, X0_PM, sol, params)
+    # measured: 6e-12, 1.1e-9, 4e-11
+    assert stat < 1e-6 and comp < 1e-7 and viol < 1e-8 and ymin >= 0
+    np.testing.assert_allclose(np.asarray(sol.U), np.asarray(single.U), atol=1e-6)
+
+    bounds = (jnp.full((N_PM, 2), -2.2), jnp.full((N_PM, 2), 2.2))
+    ms = jilqr.solve_from(PM_DISC, X, U, params, IP_MS, bounds=bounds)
+    ss = jilqr.solve(PM_DISC, X0_PM, pm_start(), params, IP, bounds=bounds)
+    assert ms.status == ss.status == jilqr.Status.CONVERGED
+    assert float(jnp.max(jnp.abs(ms.U))) <= 2.2 and float(ms.gap) <= 1e-10
+    np.testing.assert_allclose(np.asarray(ms.U), np.asarray(ss.U), atol=1e-6)  # measured 7e-12
+
+    radii = jnp.array([0.3, 0.35])
+    batch = jax.vmap(lambda r: jilqr.solve_from(PM, X, U, {**params, "radius": r}, IP_MS))(radii)
+    assert list(np.asarray(batch.status)) == [jilqr.Status.CONVERGED] * 2
+    np.testing.assert_allclose(np.asarray(batch.U[1]), np.asarray(sol.U), atol=1e-8)
+
+
+def test_multiple_shooting_from_a_rollout_is_single_shooting(pm_solution):
+    """A gap-free start: every iterate is a rollout, so multiple shooting takes the very
+    steps of single shooting (bit for bit, iterations and inputs)."""
+    params, single = pm_solution
+    sol = jilqr.solve(PM, X0_PM, pm_start(), params, IP_MS)
+    assert int(sol.iterations) == int(single.iterations)
+    np.testing.assert_array_equal(np.asarray(sol.U), np.asarray(single.U))
