@@ -91,9 +91,13 @@ def scenarios(jl):
     put("cartpole_exact", jl.solve(cartpole.PROBLEM, xc, Uc, Pc, jl.Options(max_iterations=60, hessian="exact")))
     put("cartpole_parallel", jl.solve(cartpole.PROBLEM, xc, Uc, Pc,
                                       jl.Options(max_iterations=60, backward_pass="parallel")))
-    # augmented Lagrangian: a unicycle with an obstacle and a final equality, plus bounds
+    # a unicycle with an obstacle and a final equality, plus bounds: the augmented Lagrangian,
+    # and the interior point (the default of Options since 0.3.0)
     cons, xu, Pu = obstacle_unicycle(jl)
-    put("unicycle_al", jl.solve(cons, xu, jnp.zeros((60, 2), f64), Pu, jl.Options(max_iterations=100),
+    put("unicycle_al", jl.solve(cons, xu, jnp.zeros((60, 2), f64), Pu,
+                                jl.Options(max_iterations=100, constraints=jl.ALOptions()), bounds=(-2.0, 2.0)))
+    put("unicycle_ip", jl.solve(cons, xu, jnp.zeros((60, 2), f64), Pu,
+                                jl.Options(max_iterations=100, constraints=jl.InteriorPointOptions()),
                                 bounds=(-2.0, 2.0)))
     # gradients: implicit and unrolled, in x0 and a parameter
     Pp = pendulum.default_params(f64)
@@ -119,7 +123,8 @@ def scenarios(jl):
     put("mpc_shift", mpc.run(acrobot.problem(), x0, jnp.zeros((120, 1), f64), Pa,
                              options=opts.replace(warm_start="shift")))
     put("mpc_constrained", mpc.run(cons, xu, jnp.zeros((30, 2), f64), Pu,
-                                   options=mpc.MPCOptions(max_steps=15)))
+                                   options=mpc.MPCOptions(solver=jl.Options(constraints=jl.ALOptions()),
+                                                          max_steps=15)))
     # model correction: parameters (with an identification phase) and disturbance
     opts_c = mpc.MPCOptions(goal_error=pendulum.SYSTEM.goal_error, max_steps=60)
     plant_c = Pp._replace(model=Pp.model._replace(m=Pp.model.m * 1.3))

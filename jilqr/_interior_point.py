@@ -474,7 +474,9 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         return _bounded(problem, X, U, params, options, bounds, t0, multipliers, penalties,
                         {"mu": mu, "start_ok": start_ok, "active": active, "barrier": barrier})
     if options.backward_pass == "parallel":
-        raise NotImplementedError("jilqr: InteriorPointOptions needs backward_pass='sequential'")
+        raise NotImplementedError("jilqr: InteriorPointOptions (the default for constrained problems) needs "
+                                  "backward_pass='sequential'; for the parallel backward pass use "
+                                  "Options(constraints=jilqr.ALOptions())")
     exact = ip.hessian == "exact"  # the dynamics' curvature too
     if exact and problem.derivatives == "fd":
         raise NotImplementedError("InteriorPointOptions(hessian='exact') needs the dynamics' second "

@@ -333,8 +333,10 @@ class Options:
             needs l_uu positive definite and does not support input bounds or
             ``hessian="exact"`` (NotImplementedError).
         constraints: How problems with general constraints (`Problem(..., inequality=...,
-            equality=...)`) are solved: `ALOptions` (default: the augmented Lagrangian around
-            iLQR) or `InteriorPointOptions` (the primal-dual interior point, docs/constraints.md).
+            equality=...)`) are solved: `InteriorPointOptions` (default: the primal-dual
+            interior point, whose multipliers move every iteration) or `ALOptions` (the
+            augmented Lagrangian around iLQR: for ``backward_pass="parallel"``, and for its
+            schedules' presets). docs/constraints.md compares both with IPOPT.
         batch_decisions: Under `jax.vmap`, take the loop's decisions once per batch
             (default True, `jilqr._batching`): a member that has converged pays for no
             further iteration of the others, the lazy derivatives and the staged line
@@ -375,7 +377,7 @@ class Options:
     hessian: str = "gauss-newton"
     qp: BoxQPOptions = BoxQPOptions()
     backward_pass: str = "sequential"
-    constraints: ALOptions | InteriorPointOptions = ALOptions()
+    constraints: ALOptions | InteriorPointOptions = InteriorPointOptions()
     batch_decisions: bool = True
     shooting: str = "single"
 

@@ -70,6 +70,9 @@ class Status(enum.IntEnum):
         return np.vectorize(_message, otypes=[object])(codes.astype(int))
 
 
+_IP_CONVERGED = ("converged: the KKT error (dual and primal residuals, complementarity) fell below "
+                 "InteriorPointOptions.tol")
+
 _MESSAGES = {
     Status.CONVERGED: "converged: the accepted cost decrease fell below Options.tol",
     Status.MAX_ITERATIONS: (
@@ -284,10 +287,17 @@ class Solution(NamedTuple):
 
     @property
     def message(self):
-        """What `status` means, in a sentence (concrete solutions only).
+        """What `status` means, in a sentence (concrete solutions only). A converged interior
+        point says what converged (its KKT error), not the cost decrease of `Status.message`.
 
         Returns:
             A `str`, or a numpy array of `str` for a batched solution. See
                 `Status.message`.
         """
-        return Status.message(self.status)
+        text = Status.message(self.status)
+        if self.constraints is None or self.constraints.barrier is None:
+            return text
+        done = np.asarray(self.status) == Status.CONVERGED
+        if np.ndim(text) == 0:
+            return _IP_CONVERGED if done else text
+        return np.where(done, _IP_CONVERGED, text)

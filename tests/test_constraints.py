@@ -276,7 +276,8 @@ def _single_shooting(problem, x0, N, m, params):
 
 @pytest.fixture(scope="module")
 def pm_solution():
-    opts = jilqr.Options(tol=1e-10, max_iterations=100)
+    # the augmented Lagrangian's default schedule (the reference of its other schedules below)
+    opts = jilqr.Options(tol=1e-10, max_iterations=100, constraints=jilqr.ALOptions())
     return jilqr.solve(PM, X0_PM, U0_PM, PM_PARAMS, opts)
 
 

@@ -395,3 +395,18 @@ def test_multiple_shooting_from_a_rollout_is_single_shooting(pm_solution):
     sol = jilqr.solve(PM, X0_PM, pm_start(), params, IP_MS)
     assert int(sol.iterations) == int(single.iterations)
     np.testing.assert_array_equal(np.asarray(sol.U), np.asarray(single.U))
+
+
+def test_the_default_is_the_interior_point_and_says_what_converged(pm_solution):
+    """`Options()` solves a constrained problem by the interior point (the same steps as
+    `InteriorPointOptions()` given explicitly), and its message names the KKT error, scalar
+    and batched; the augmented Lagrangian's names the cost decrease."""
+    params, sol = pm_solution
+    default = jilqr.solve(PM, X0_PM, pm_start(), params, jilqr.Options())
+    assert default.constraints.barrier is not None
+    np.testing.assert_array_equal(np.asarray(default.U), np.asarray(sol.U))
+    assert "KKT error" in sol.message
+    both = jax.tree.map(lambda a: jnp.stack([a, a]), sol)
+    assert list(both.message) == [sol.message] * 2
+    al = jilqr.solve(PM, X0_PM, pm_start(), params, jilqr.Options(constraints=jilqr.ALOptions()))
+    assert al.constraints.barrier is None and "cost decrease" in al.message, al.message

@@ -188,7 +188,7 @@ def test_bounds_and_constraints_on_a_quaternion_problem():
     U = np.asarray(b.U)
     free = np.abs(U) < lim
     assert np.max(np.abs(g[free])) < 1e-5 and np.all(g[~free] * np.sign(U[~free]) <= 1e-8)
-    # a state constraint: the body rate about z stays below 0.1 (AL)
+    # a state constraint: the body rate about z stays below 0.1 (the default: the interior point)
     cons = jilqr.Problem(body_dynamics, running_cost, final_cost, state=STATE,
                          inequality=lambda x, u, p: jnp.stack([x[6] - 0.1, -x[6] - 0.1]))
     c = jilqr.solve(cons, X0, jnp.zeros((N, 3)), W, OPTS)
