@@ -219,6 +219,9 @@ def test_unsupported_and_validation():
     params = pm_params()
     with pytest.raises(NotImplementedError, match="UnrolledAdjoint"):
         jilqr.solve(PM, X0_PM, pm_start(), params, IP, adjoint=jilqr.UnrolledAdjoint())
+    # the default's refusal names the method that runs it (ALOptions converges there: 4.6e-7)
+    with pytest.raises(NotImplementedError, match="ALOptions"):
+        jilqr.solve(PM, X0_PM, pm_start(), params, jilqr.Options(backward_pass="parallel"))
     with pytest.raises(ValueError, match="hessian"):
         jilqr.InteriorPointOptions(hessian="full")
     with pytest.raises(ValueError):
