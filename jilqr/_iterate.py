@@ -184,9 +184,13 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         mu = jnp.where(flat, 0.0, mu)
         delta = jnp.where(flat, 1.0, delta)
         retried = (c.retried | flat) & ~accepted
+        # A rejected step whose model predicts less than the dtype's resolution of the cost
+        # (10 eps |J|: 1.6e-6 at J = 1.3 in float32) is convergence too, whatever tol asks: a
+        # float32 solve at tol 1e-10 otherwise rejected round-off until mu_max.
+        resolution = 10 * jnp.finfo(dtype).eps * jnp.maximum(1.0, jnp.abs(c.cost))
         converged = (accepted & (dcost < tol_)) | (
             bp.ok & ~ls.found & (c.mu <= options.mu_min) & (expected_full < tol_)
-        )
+        ) | (bp.ok & ~ls.found & (expected_full < resolution))
         if multiple:  # only between gap-free iterates (a step that closes the gaps may raise the cost)
             converged = converged & feasible & ~jnp.any(ls.gaps != 0)
         too_regularized = ~converged & (mu > options.mu_max)

@@ -296,6 +296,8 @@ class Options:
     Attributes:
         max_iterations: Cap on iLQR iterations (200 in the paper).
         tol: Absolute tolerance on the accepted cost decrease ``dcost`` (1e-4 in the paper).
+            A rejected step whose model predicts less than the dtype's resolution of the
+            cost, ``10 eps max(1, |J|)`` (1.2e-6 |J| in float32), is convergence whatever tol.
         mu_init: Initial state-space regularization mu of eq. 6 (0 in the paper).
         mu_min: Smallest nonzero mu of the schedule of eq. 10, 11 (Tassa's 1e-6).
         mu_max: The solve stops with `Status.REGULARIZATION_LIMIT` above this mu (1e10).

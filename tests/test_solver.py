@@ -226,6 +226,21 @@ def test_sequential_line_search_in_float32():
     np.testing.assert_allclose(float(seq.cost), float(par.cost), rtol=1e-5)
 
 
+def test_float32_converges_at_a_tol_below_its_resolution():
+    """tol = 1e-10 asks float32 for a cost decrease below its resolution (eps |J| = 1e-7 |J|):
+    the solve converges at the first rejected step whose model predicts less than 10 eps |J|
+    (before: round-off steps were rejected until mu_max, REGULARIZATION_LIMIT after 30
+    iterations), at the float64 solve's optimum to float32 accuracy."""
+    opts = jilqr.Options(tol=1e-10, max_iterations=300)
+    U0 = jnp.zeros((50, 1))
+    s64 = jilqr.solve(PENDULUM, jnp.zeros(2), U0, pendulum_params(), opts)
+    s32 = jilqr.solve(PENDULUM, jnp.zeros(2, jnp.float32), U0.astype(jnp.float32), pendulum_params(jnp.float32),
+                      opts)
+    assert s64.status_name == s32.status_name == "converged", (s64.message, s32.message)
+    assert s32.cost.dtype == jnp.float32
+    np.testing.assert_allclose(float(s32.cost), float(s64.cost), rtol=1e-5)
+
+
 # --------------------------------------------------------------------------- bad input
 
 
