@@ -390,6 +390,15 @@ def test_multiple_shooting_from_a_gapped_start(pm_solution):
     assert list(np.asarray(batch.status)) == [jilqr.Status.CONVERGED] * 2
     np.testing.assert_allclose(np.asarray(batch.U[1]), np.asarray(sol.U), atol=1e-8)
 
+    # ImplicitAdjoint: d cost / d radius against central differences of solves (measured
+    # 7.2095397 against 7.2095393)
+    def cost(r):
+        return jilqr.solve_from(PM, X, U, {**params, "radius": r}, IP_MS).cost
+
+    h = 1e-5
+    fd = (cost(0.35 + h) - cost(0.35 - h)) / (2 * h)
+    np.testing.assert_allclose(float(jax.grad(cost)(jnp.asarray(0.35))), float(fd), rtol=1e-5)
+
 
 def test_multiple_shooting_from_a_rollout_is_single_shooting(pm_solution):
     """A gap-free start: every iterate is a rollout, so multiple shooting takes the very
