@@ -93,8 +93,7 @@ from ._iterate import _decrease_mu, _increase_mu
 from ._line_search import forward_pass
 from ._options import InteriorPointOptions, Options
 from ._problem import Problem, stage_times, trajectory_cost
-from ._shooting import gaps as iterate_gaps
-from ._shooting import largest_gap
+from ._shooting import largest_gap, start_gaps
 from ._solution import ConstraintInfo, History, Multipliers, Solution, Status
 
 _FILTER = 32  # entries of the line search's filter (a ring; the oldest is overwritten)
@@ -279,10 +278,9 @@ def _kkt_errors(d, lin, du: _Duals, U=None, bounds=None, gaps=None):
     if bounds is not None:
         r_d = jnp.where((U <= bounds[0]) & (r_d > 0), 0.0, r_d)
         r_d = jnp.where((U >= bounds[1]) & (r_d < 0), 0.0, r_d)
-    parts_p = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf] + ([] if gaps is None else [gaps])
     dtype = r_d.dtype
     one = jnp.zeros((1,), dtype)
-    E_p = jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts_p]))
+    E_p = _primal_error(lin, du, gaps)
     ys = [du.y.ravel(), du.yf, du.lam.ravel(), du.lamf]
     count = sum(a.size for a in ys)
     s_max = 100.0
@@ -512,9 +510,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         ok0 = ok0 & start_ok
     gaps0 = None
     if options.shooting == "multiple":  # (X, U) keeps its gaps, closed by the forward pass (`_shooting`)
-        gaps0 = iterate_gaps(problem, X, U, params, t0)
-        ok0 = ok0 & jnp.all(jnp.isfinite(gaps0))
-        gaps0 = jnp.where(ok0, gaps0, 0.0)
+        gaps0, ok0 = start_gaps(problem, X, U, params, t0, ok0)
     reg0 = jnp.asarray(options.mu_init if mu is None else mu, dtype)
     lin_shape = jax.eval_shape(lambda X, U, p: linearize(problem, X, U, p, t0), X, U, params)
     der_shape = jax.eval_shape(lambda X, U, p: derivatives(problem, X, U, p, t0), X, U, params)

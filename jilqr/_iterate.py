@@ -14,8 +14,7 @@ from ._derivatives import Derivatives, curvature_points, derivatives, dynamics_c
 from ._line_search import LineSearchResult, line_search
 from ._options import Options
 from ._problem import Problem, trajectory_cost
-from ._shooting import gaps as iterate_gaps
-from ._shooting import largest_gap, model_change
+from ._shooting import largest_gap, model_change, start_gaps
 from ._solution import History, Solution, Status
 
 
@@ -82,9 +81,7 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
     multiple = options.shooting == "multiple"
     gaps0 = None
     if multiple:
-        gaps0 = iterate_gaps(problem, X, U, params, t0)
-        ok0 = ok0 & jnp.all(jnp.isfinite(gaps0))
-        gaps0 = jnp.where(ok0, gaps0, 0.0)
+        gaps0, ok0 = start_gaps(problem, X, U, params, t0, ok0)
     if start_ok is not None:
         ok0 = ok0 & start_ok
     mu0 = jnp.asarray(options.mu_init if mu is None else mu, dtype)
@@ -189,8 +186,8 @@ def iterate(problem: Problem, X, U, params, options: Options, *, mu=None, start_
         # float32 solve at tol 1e-10 otherwise rejected round-off until mu_max.
         resolution = 10 * jnp.finfo(dtype).eps * jnp.maximum(1.0, jnp.abs(c.cost))
         converged = (accepted & (dcost < tol_)) | (
-            bp.ok & ~ls.found & (c.mu <= options.mu_min) & (expected_full < tol_)
-        ) | (bp.ok & ~ls.found & (expected_full < resolution))
+            bp.ok & ~ls.found & (((c.mu <= options.mu_min) & (expected_full < tol_)) | (expected_full < resolution))
+        )
         if multiple:  # only between gap-free iterates (a step that closes the gaps may raise the cost)
             converged = converged & feasible & ~jnp.any(ls.gaps != 0)
         too_regularized = ~converged & (mu > options.mu_max)

@@ -43,6 +43,22 @@ def gaps(problem: Problem, X, U, params, t0=0):
     return jax.vmap(problem.difference)(X[1:], pred)
 
 
+def start_gaps(problem: Problem, X, U, params, t0, ok):
+    """The gaps of a starting iterate, and `ok` and-ed with their being finite; zero gaps
+    where the start is not ok (nothing then runs, and the outputs stay finite).
+
+    Args:
+        problem, X, U, params, t0: As `gaps`.
+        ok: () bool, the start's other checks (a finite cost and states).
+
+    Returns:
+        ``(gaps (N, n), ok)``.
+    """
+    c = gaps(problem, X, U, params, t0)
+    ok = ok & jnp.all(jnp.isfinite(c))
+    return jnp.where(ok, c, 0.0), ok
+
+
 def largest_gap(c):
     """The largest gap ``max_i ||c_i||_inf`` (0 for an empty or gap-free iterate)."""
     return jnp.max(jnp.abs(c)) if c.size else jnp.zeros((), c.dtype)

@@ -22,7 +22,9 @@ import sys
 import time
 
 
-def one(backend: str, derivatives: str, line_search: str) -> dict:
+def _reacher(backend: str):
+    """(jax, jnp, jilqr, gymnasium's reacher on `backend`), float64; imported here, in the
+    subprocess that measures."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -33,7 +35,11 @@ def one(backend: str, derivatives: str, line_search: str) -> dict:
     import jilqr.mujoco as jm
 
     path = os.path.join(os.path.dirname(gymnasium.__file__), "envs", "mujoco", "assets", "reacher.xml")
-    model = jm.load(path, backend=backend)
+    return jax, jnp, jilqr, jm.load(path, backend=backend)
+
+
+def one(backend: str, derivatives: str, line_search: str) -> dict:
+    jax, jnp, jilqr, model = _reacher(backend)
     target = jnp.array([0.1, -0.1, 0.01])
 
     def running(x, u, p):
@@ -61,17 +67,7 @@ def one(backend: str, derivatives: str, line_search: str) -> dict:
 
 def pieces() -> list[dict]:
     """Trace and compile seconds of the dynamics alone, and how often a solve's program holds them."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    import gymnasium
-    import jax.numpy as jnp
-
-    import jilqr
-    import jilqr.mujoco as jm
-
-    path = os.path.join(os.path.dirname(gymnasium.__file__), "envs", "mujoco", "assets", "reacher.xml")
-    model = jm.load(path, backend="mjx")
+    jax, jnp, jilqr, model = _reacher("mjx")
     X = jnp.tile(model.state(), (50, 1))
     U = jnp.zeros((50, model.nu))
     out = []
