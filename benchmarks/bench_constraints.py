@@ -223,6 +223,8 @@ class Case(NamedTuple):
     x0: np.ndarray
     U0: np.ndarray
     goal: np.ndarray  # x_N of the final equality: IPOPT's fallback start interpolates to it
+    problem: jilqr.Problem | None = None  # jilqr's own Problem (the arm: the rigid backend), else from f, l, ...
+    bounds: tuple | None = None  # (lower, upper) (m,) input bounds: jilqr's `bounds=`, IPOPT's lbx/ubx
 
 
 def _vec(M, xs):
@@ -351,7 +353,8 @@ def _planar_quadrotor(goal, obstacle, radius, tilt, N):
     return f, l, lf, g, hf, hover
 
 
-def method_cases() -> list[Case]:
+def method_cases(arm: bool = True) -> list[Case]:
+    """The benchmark set; `arm`: with the 7-DoF arm (pinocchio and example-robot-data)."""
     out = []
     f, l, lf, g, hf = _point_mass((1.0, 0.15), 0.4, 3.0, (2.0, 0.3, 0.0, 0.0), 0.05)
     out.append(Case("point mass, obstacle + input limits + x_N = goal (N=25, docs)", f, l, lf, g, hf, np.zeros(4),
@@ -380,10 +383,77 @@ def method_cases() -> list[Case]:
     f, l, lf, g, hf, hover = _planar_quadrotor((2.0, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, 0.1), 0.3, 0.5, Nq)
     out.append(Case(f"planar quadrotor, tilt <= 0.5 + obstacle + thrust limits + x_N = goal (N={Nq})", f, l, lf, g,
                     hf, np.zeros(6), np.full((Nq, 2), hover), np.array([2.0, 0.0, 0.0, 0.0, 0.0, 0.0])))
+    if arm:
+        out.append(_panda_case())
     return out
 
 
+ARM_OBSTACLE, ARM_RADIUS, ARM_LINK = np.array([-0.08, 0.03, 0.72]), 0.08, "panda_link4"
+
+
+def _panda_case() -> Case:
+    """The 7-DoF arm: bench_robots.py's Panda reach (N = 100, dt = 0.01, its costs, damping
+    zeroed) with the URDF's joint ranges (14 stage inequalities), a sphere of radius 0.08 that
+    the elbow (the origin of ``panda_link4``) must stay out of, placed on the elbow's path of
+    the unconstrained reach, and the torque limits as input bounds; from the
+    gravity-compensating torques. jilqr solves it on its rigid backend (built from MuJoCo's
+    compiled model); IPOPT on the articulated-body algorithm of `_casadi_rigid`, built from
+    pinocchio's parse of the same URDF and checked against ``pinocchio.aba`` (and, here,
+    against jilqr's step) before use."""
+    import bench_robots as arm  # noqa: PLC0415
+    import pinocchio as pin  # noqa: PLC0415  (optional: the bench extra)
+    from _casadi_rigid import Tree  # noqa: PLC0415
+
+    model, _ = arm.jilqr_panda()
+    x0 = np.concatenate([arm.Q0, np.zeros(7)])
+    target = np.asarray(model.body_position(jnp.asarray(x0), arm.HAND)) + arm.TARGET_OFFSET
+    limits = model.joint_limits()
+
+    def g_jnp(x, u, p):
+        d = model.body_position(x, ARM_LINK) - jnp.asarray(ARM_OBSTACLE)
+        return jnp.concatenate([limits(x), (ARM_RADIUS**2 - d @ d)[None]])
+
+    costs = arm.jilqr_problems(model, x0, target)["gn"]
+    problem = model.problem(costs.running_cost, costs.final_cost, inequality=g_jnp)
+
+    full = pin.buildModelFromUrdf(arm.panda_urdf())
+    pm = pin.buildReducedModel(full, [full.getJointId(n) for n in arm.LOCK], pin.neutral(full))
+    tree = Tree(pm)
+    tree.check(frames=(arm.HAND, ARM_LINK))
+    step, pos = tree.functions(arm.DT, (arm.HAND, ARM_LINK))
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # the two sides' dynamics agree before anything is solved
+        x, u = x0 + rng.normal(0.0, 0.3, 14), rng.normal(0.0, 5.0, 7)
+        gap = np.max(np.abs(np.asarray(step(x, u)).ravel() - np.asarray(model.step(jnp.asarray(x), jnp.asarray(u)))))
+        assert gap < 1e-9, f"the arm's CasADi step is {gap:.1e} from jilqr's"
+    lo, hi = pm.lowerPositionLimit, pm.upperPositionLimit  # pinocchio's parse of the ranges
+
+    def hand_square(x):
+        e = pos[arm.HAND](x) - target
+        return 0.5 * (e.T @ e)
+
+    def l(x, u, M):  # noqa: E741, E743
+        dx = x - x0
+        return arm.DT * (arm.W_GOAL * hand_square(x) + 0.5 * arm.W_STATE * (dx.T @ dx) + 0.5 * arm.W_CTRL * (u.T @ u))
+
+    def lf(x, M):
+        dx = x - x0
+        return arm.W_FINAL * hand_square(x) + 0.5 * arm.W_STATE * (dx.T @ dx)
+
+    def g(x, u, M):
+        d = pos[ARM_LINK](x) - ARM_OBSTACLE
+        return M.stack([lo[i] - x[i] for i in range(7)] + [x[i] - hi[i] for i in range(7)]
+                       + [ARM_RADIUS**2 - d.T @ d])
+
+    bounds = tuple(np.asarray(b, float) for b in model.ctrl_bounds())
+    U0 = np.tile(np.asarray(model.gravity_compensation(jnp.asarray(x0))), (arm.N, 1))
+    return Case(f"7-DoF arm, joint ranges + elbow obstacle + torque limits (N={arm.N})", lambda x, u, M: step(x, u), l,
+                lf, g, None, x0, U0, x0, problem=problem, bounds=bounds)
+
+
 def jilqr_problem(case: Case) -> jilqr.Problem:
+    if case.problem is not None:
+        return case.problem
     M = _JNP
     return jilqr.Problem(lambda x, u, p: case.f(x, u, M), lambda x, u, p: case.l(x, u, M),
                          lambda x, p: case.lf(x, M), inequality=lambda x, u, p: case.g(x, u, M),
@@ -408,7 +478,8 @@ def ipopt_solver(case: Case):
         eq.append(X[:, i + 1] - case.f(X[:, i], U[:, i], M))
         ineq.append(case.g(X[:, i], U[:, i], M))
     J = J + case.lf(X[:, N], M)
-    eq.append(case.hf(X[:, N], M))
+    if case.hf is not None:
+        eq.append(case.hf(X[:, N], M))
     geq, gin = ca.vertcat(*eq), ca.vertcat(*ineq)
     w = ca.vertcat(ca.vec(X), ca.vec(U))
     nlp = {"x": w, "f": J, "g": ca.vertcat(geq, gin)}
@@ -416,6 +487,9 @@ def ipopt_solver(case: Case):
         "tol": 1e-10, "print_level": 0, "hessian_approximation": "exact", "max_iter": 3000}})
     lbg = np.concatenate([np.zeros(geq.shape[0]), np.full(gin.shape[0], -np.inf)])
     ubg = np.zeros(geq.shape[0] + gin.shape[0])
+    lbx, ubx = np.full(w.shape[0], -np.inf), np.full(w.shape[0], np.inf)
+    if case.bounds is not None:
+        lbx[n * (N + 1):], ubx[n * (N + 1):] = np.tile(case.bounds[0], N), np.tile(case.bounds[1], N)
     X0 = np.asarray(jilqr.rollout(jilqr_problem(case), jnp.asarray(case.x0), jnp.asarray(case.U0), None)[0])
     w0 = np.concatenate([X0.ravel(), case.U0.ravel()])  # vec(X) of the (n, N+1) matrix = rows of X0
     t = np.linspace(0.0, 1.0, N + 1)[:, None]
@@ -423,7 +497,7 @@ def ipopt_solver(case: Case):
     w0_line = np.concatenate([X_line.ravel(), case.U0.ravel()])
 
     def solve(w0):
-        r = solver(x0=w0, lbg=lbg, ubg=ubg)
+        r = solver(x0=w0, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
         st = solver.stats()
         return np.asarray(r["x"]).ravel(), int(st["iter_count"]), st["return_status"]
 
@@ -435,10 +509,12 @@ def ipopt_solver(case: Case):
     return solve, w0, w0_line, unpack
 
 
-def _violation_and_cost(problem, x0, U):
+def _violation_and_cost(problem, x0, U, bounds=None):
     X, cost = jilqr.rollout(problem, x0, U, None)
     v = jilqr.constraint_values(problem, X, U, None)
     parts = [np.maximum(np.asarray(v.inequality).ravel(), 0), np.abs(np.asarray(v.final_equality))]
+    if bounds is not None:
+        parts.append(np.maximum(np.maximum(bounds[0] - np.asarray(U), np.asarray(U) - bounds[1]), 0).ravel())
     return float(max([0.0] + [p.max() for p in parts if p.size])), float(cost)
 
 
@@ -446,15 +522,17 @@ METHODS = {"interior point": jilqr.Options(constraints=jilqr.InteriorPointOption
            "ALOptions()": jilqr.Options(tol=1e-8, constraints=jilqr.ALOptions())}
 
 
-def run_methods(quick: bool = False, rounds: int = 9, interpolated: bool = False):
+def run_methods(quick: bool = False, rounds: int = 9, interpolated: bool = False, only: str | None = None):
     """The three methods from the rollout of U0 (single shooting; IPOPT from the line of
     states where it fails from the rollout), or with `interpolated` all three from the
     states interpolated linearly from x0 to the goal with U0 (jilqr's methods in multiple
     shooting, `solve_from`: the very start of IPOPT's NLP)."""
     rows = []
-    cases = method_cases()
+    cases = method_cases(arm=not quick)
     if quick:
         cases = cases[:2]
+    if only:
+        cases = [c for c in cases if only in c.name]
     for case in cases:
         problem = jilqr_problem(case)
         x0, U0 = jnp.asarray(case.x0), jnp.asarray(case.U0)
@@ -462,10 +540,12 @@ def run_methods(quick: bool = False, rounds: int = 9, interpolated: bool = False
         methods = {k: v.replace(shooting="multiple") if interpolated else v for k, v in METHODS.items()}
         X_line = jnp.asarray(unpack(w0_line)[0])
 
+        bounds = None if case.bounds is None else tuple(jnp.asarray(b) for b in case.bounds)
+
         def solve_jilqr(opts):
             if interpolated:
-                return jilqr.solve_from(problem, X_line, U0, None, opts)
-            return jilqr.solve(problem, x0, U0, None, opts)
+                return jilqr.solve_from(problem, X_line, U0, None, opts, bounds=bounds)
+            return jilqr.solve(problem, x0, U0, None, opts, bounds=bounds)
 
         candidates = {}
         for label, opts in methods.items():
@@ -480,12 +560,12 @@ def run_methods(quick: bool = False, rounds: int = 9, interpolated: bool = False
             if label == "IPOPT":
                 wv, iters, status = solve_ip(w_start)
                 Xs, Us = unpack(wv)
-                viol, cost = _violation_and_cost(problem, x0, jnp.asarray(Us))
+                viol, cost = _violation_and_cost(problem, x0, jnp.asarray(Us), case.bounds)
                 row = {"status": status, "iterations": iters, "start": start, "status_from_rollout": first_status}
                 ref = cost
             else:
                 sol = solve_jilqr(methods[label])
-                viol, cost = _violation_and_cost(problem, x0, sol.U)
+                viol, cost = _violation_and_cost(problem, x0, sol.U, case.bounds)
                 row = {"status": jilqr.Status.name_of(sol.status), "iterations": int(sol.iterations)}
             rows.append({"problem": case.name, "method": label, **row, "violation": viol, "cost": cost,
                          "solve_s": rr.median[label]})
@@ -512,6 +592,8 @@ def main():
                     "(default: bench_constraints.json, with --schedules bench_constraints_schedules.json)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--schedules", action="store_true", help="the augmented Lagrangian's schedule study instead")
+    ap.add_argument("--only", default=None, help="only the problems whose name contains this text (a trial run: "
+                    "nothing is written without --out)")
     args = ap.parse_args()
     if args.schedules:
         rows = run(args.quick)
@@ -519,10 +601,11 @@ def main():
         write_result(args.out or "bench_constraints_schedules.json", {"rows": rows, "mpc": mpc})
         print(table(rows))
         return
-    rows = run_methods(args.quick)
-    interpolated = run_methods(args.quick, interpolated=True)
-    mpc = {"interior point": mpc_warm(al=jilqr.InteriorPointOptions()), "ALOptions()": mpc_warm()}
-    write_result(args.out or "bench_constraints.json", {"methods": rows, "interpolated": interpolated, "mpc": mpc})
+    rows = run_methods(args.quick, only=args.only)
+    interpolated = run_methods(args.quick, interpolated=True, only=args.only)
+    if args.only is None or args.out:
+        mpc = {"interior point": mpc_warm(al=jilqr.InteriorPointOptions()), "ALOptions()": mpc_warm()}
+        write_result(args.out or "bench_constraints.json", {"methods": rows, "interpolated": interpolated, "mpc": mpc})
     print(methods_table(rows))
     print("\nFrom the interpolated states (jilqr in multiple shooting):")
     print(methods_table(interpolated))
