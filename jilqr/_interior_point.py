@@ -70,9 +70,16 @@ the KKT system, and with active bounds the iteration cycled.
 
 In multiple shooting (``Options(shooting="multiple")``, `jilqr._shooting`) the iterate keeps
 the gaps c of its states: the backward pass takes them as the affine terms of its stages,
-the linear model's step has dx_{i+1} = f_z dz_i + alpha c_i, the forward pass closes them by
-alpha, their |c| joins theta and the primal residual, and so only a gap-free point can
-converge. A gap-free start takes the very steps of single shooting.
+the linear model's step has dx_{i+1} = f_z dz_i + alpha c_i, their |c| joins theta and the
+primal residual, and so only a gap-free point can converge. While the largest gap exceeds
+tol, the trial point moves every node by that linear step and recomputes the gaps
+(`_shooting.node_step`: the full-space Newton step IPOPT takes on the same NLP); below tol,
+the forward pass's closing rollout. Measured (bench_constraints.py, from the states
+interpolated to the goal): the closing rollout throughout took 14, 129, 9, 26, 15, 21
+iterations (IPOPT 23, 36, 16, 24, 26, 17); the node step 14, 34, 8, 26, 15, 21. On the
+two-obstacle unicycle the rollout's second-order deviations, accumulated along the
+horizon, kept the filter's accepted steps at 0.002-0.01. A gap-free start takes the very
+steps of single shooting.
 
 On a state manifold every Jacobian is taken in the tangent space (the constraint functions
 composed with the retraction at dz = 0, as `_derivatives` does for the costs).
@@ -93,7 +100,7 @@ from ._iterate import _decrease_mu, _increase_mu
 from ._line_search import forward_pass
 from ._options import InteriorPointOptions, Options
 from ._problem import Problem, stage_times, trajectory_cost
-from ._shooting import largest_gap, start_gaps
+from ._shooting import largest_gap, node_step, start_gaps
 from ._solution import ConstraintInfo, History, Multipliers, Solution, Status
 
 _FILTER = 32  # entries of the line search's filter (a ring; the oldest is overwritten)
@@ -597,13 +604,16 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
 
         def trial(frac):
             alpha = frac * alpha_s
+            dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, dbounds, c.gaps)
             if c.gaps is None:
                 Xn, Un, Jn = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0)
                 gaps_n = None
-            else:
-                Xn, Un, Jn, gaps_n = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0,
-                                                  gaps=c.gaps)
-            dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, dbounds, c.gaps)
+            else:  # gaps above tol: the nodes move by the linear step; below, the closing rollout
+                Xn, Un, Jn, gaps_n = jax.lax.cond(
+                    largest_gap(c.gaps) > tol,
+                    lambda: node_step(problem, c.X, c.U, dz, dzf, params, t0),
+                    lambda: forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0,
+                                         gaps=c.gaps))
             v = constraint_values(problem, Xn, Un, params, t0)
             # The slack of a constraint that the new point meets by more than the linear
             # model says is raised to -g (a "magic step": g + s and -mu log s both fall).

@@ -7,6 +7,8 @@ linearized dynamics around such an iterate are affine, ``dx_{i+1} = A_i dx_i + B
 which the Riccati stage takes as its affine term (`_riccati.stage`'s `c`). The forward pass
 closes every gap by the factor (1 - alpha) (`_line_search.forward_pass`), as Crocoddyl's FDDP
 does (Mastalli et al., ICRA 2020), so an accepted alpha = 1 makes the iterate a rollout.
+The interior point moves the nodes by the linear step instead while its gaps exceed its
+tolerance (`node_step`, `jilqr._interior_point`).
 
 With gaps, the expected reduction of a step alpha comes from the local model itself: along
 the step, the linearized deviations are ``alpha * dz*`` with dz* the model's full step from
@@ -22,7 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from ._derivatives import Derivatives
-from ._problem import Problem, stage_times
+from ._problem import Problem, stage_times, trajectory_cost
 
 
 def gaps(problem: Problem, X, U, params, t0=0):
@@ -95,3 +97,28 @@ def model_change(d: Derivatives, K, k, c):
     zero = jnp.zeros((), dtype)
     (dx, g, h), _ = jax.lax.scan(step, (jnp.zeros((n,), dtype), zero, zero), (d.f_z, d.l_z, d.l_zz, K, k, c))
     return g + jnp.sum(d.lf_x * dx), h + jnp.sum(dx[:, None] * d.lf_xx * dx[None, :])
+
+
+def node_step(problem: Problem, X, U, dz, dx_N, params, t0=0):
+    """Every node moved by the linear model's step, the gaps recomputed: the full-space
+    Newton step that an NLP solver takes on the multiple-shooting transcription (the new gaps
+    are (1 - alpha) c + O(|dz|^2)), where the closing rollout of `_line_search.forward_pass`
+    propagates the step through the nonlinear dynamics.
+
+    Args:
+        problem: A `jilqr.Problem`.
+        X: (N+1, n) states of the iterate.
+        U: (N, m) its inputs.
+        dz: (N, nt+m) the step (dx_i, du_i) of each stage, in the tangent space.
+        dx_N: (nt,) the step of the last state.
+        params: The problem's parameters.
+        t0: The absolute index of the first stage.
+
+    Returns:
+        ``(X_new, U_new, cost, gaps_new)``.
+    """
+    nt = dx_N.shape[0]
+    dX = jnp.concatenate([dz[:, :nt], dx_N[None, :]], axis=0)
+    X_new = jax.vmap(problem.retract)(X, dX)
+    U_new = U + dz[:, nt:]
+    return X_new, U_new, trajectory_cost(problem, X_new, U_new, params, t0), gaps(problem, X_new, U_new, params, t0)

@@ -400,6 +400,39 @@ def test_multiple_shooting_from_a_gapped_start(pm_solution):
     np.testing.assert_allclose(float(jax.grad(cost)(jnp.asarray(0.35))), float(fd), rtol=1e-5)
 
 
+def _unicycle_f(x, u, p):
+    return x + DT * jnp.stack([u[0] * jnp.cos(x[2]), u[0] * jnp.sin(x[2]), u[1]])
+
+
+def _unicycle_ineq(x, u, p):  # two discs and |v| <= 1.5, |w| <= 3
+    centres, radii = jnp.array([[1.0, 0.1], [2.0, -0.2]]), jnp.array([0.35, 0.3])
+    d = x[None, :2] - centres
+    return jnp.concatenate([radii**2 - jnp.sum(d * d, axis=1), u - jnp.array([1.5, 3.0]), -u - jnp.array([1.5, 3.0])])
+
+
+UNICYCLE = jilqr.Problem(_unicycle_f, lambda x, u, p: 0.5 * DT * jnp.sum(u * u), lambda x, p: 0.0 * jnp.sum(x),
+                         inequality=_unicycle_ineq, final_equality=lambda x, p: x - jnp.array([3.0, 0.0, 0.0]))
+
+
+def test_multiple_shooting_moves_the_nodes_by_the_linear_step():
+    """A nonlinear problem from a gapped start (benchmarks/bench_constraints.py's two-obstacle
+    unicycle, N = 40, from the states interpolated from x0 to the goal): while gaps above tol
+    remain, every node moves by the linear step (`_shooting.node_step`, the full-space
+    Newton step of the NLP), not by the closing rollout, whose second-order deviations along
+    the horizon kept the steps tiny. The point meets the KKT conditions rebuilt from scratch,
+    and the gaps are closed. Regression pin on the count: 34 iterations measured (IPOPT 36
+    on the same NLP from the same point); the closing rollout took 129."""
+    N = 40
+    t = jnp.linspace(0.0, 1.0, N + 1)[:, None]
+    X = t * jnp.array([3.0, 0.0, 0.0])[None, :]
+    sol = jilqr.solve_from(UNICYCLE, X, jnp.zeros((N, 2)), None, IP_MS)
+    assert sol.status == jilqr.Status.CONVERGED, sol.message
+    assert int(sol.iterations) <= 60, int(sol.iterations)
+    assert float(sol.gap) <= 1e-10
+    stat, comp, viol, ymin = kkt_residuals(UNICYCLE, jnp.zeros(3), sol, None)
+    assert stat < 1e-6 and comp < 1e-7 and viol < 1e-8 and ymin >= 0, (stat, comp, viol, ymin)
+
+
 def test_multiple_shooting_from_a_rollout_is_single_shooting(pm_solution):
     """A gap-free start: every iterate is a rollout, so multiple shooting takes the very
     steps of single shooting (bit for bit, iterations and inputs)."""
