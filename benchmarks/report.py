@@ -212,8 +212,9 @@ SECTIONS: tuple[Section, ...] = (
             about="Solves within |u| <= u_max beside Crocoddyl's box-FDDP, and `hessian=\"exact\"` against "
                   "Gauss-Newton (docs/guide/input-limits.md, docs/guide/second-order.md)."),
     Section("Constraints", "bench_constraints.json", "bench_constraints.py",
-            about="The adaptive augmented Lagrangian against the trajax-style schedule, and constrained MPC "
-                  "(docs/constraints.md)."),
+            about="The interior point, the augmented Lagrangian and IPOPT on seven constrained problems (the "
+                  "seventh the 7-DoF arm on the rigid backend), from the rollout and from interpolated states, "
+                  "and warm constrained MPC (docs/constraints.md)."),
     Section("Parallel-in-time backward pass", "bench_parallel_lqr.json", "bench_parallel_lqr.py",
             about="The backward pass alone, sequential scan against the associative scan, float64."),
     Section("Parallel-in-time backward pass, float32", "bench_parallel_lqr_float32.json", "bench_parallel_lqr.py",
