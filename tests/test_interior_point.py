@@ -333,6 +333,24 @@ def test_quaternion_attitude_matches_slsqp():
     assert float(jnp.max(sol.constraints.multipliers.inequality)) <= 1e-6
 
 
+def test_quaternion_attitude_in_multiple_shooting_from_a_gapped_start():
+    """On a state manifold, multiple shooting from quaternions interpolated along the geodesic
+    to the goal with zero rates (gaps at every stage): the node step retracts each node
+    (`_shooting.node_step`), the gaps close, and the minimum is SLSQP's single-shooting one."""
+    goal = quaternion_exp(jnp.array([0.6, -0.4, 0.3]))
+    q0 = jnp.array([1.0, 0.0, 0.0, 0.0])
+    N = 12
+    t = jnp.linspace(0.0, 1.0, N + 1)[:, None]
+    X = jax.vmap(quaternion_exp)(t * jnp.array([0.6, -0.4, 0.3])[None, :])
+    U = jnp.zeros((N, 3)) + 0.01
+    assert float(jnp.max(jnp.abs(jilqr.rollout(ATT, q0, U, goal)[0] - X))) > 0.1  # a gapped start
+    sol = jilqr.solve_from(ATT, X, U, goal, IP_MS)
+    assert sol.status_name == "converged", sol.message
+    assert float(sol.gap) <= 1e-10 and float(sol.constraints.violation) <= 1e-8
+    _, J_ref = slsqp(ATT, q0, U, goal)
+    assert abs(float(sol.cost) - J_ref) <= 1e-6 * J_ref
+
+
 # ----------------------------------------------------------------------------- gradients
 
 
