@@ -602,15 +602,18 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         alpha_y = _max_step(tau, (du.y, dy), (du.yf, dyf))
         y_step, yf_step = du.y + alpha_y * dy, du.yf + alpha_y * dyf
 
+        # gaps above tol: the trial nodes move by the linear step; below, the closing rollout
+        node_steps = None if c.gaps is None else largest_gap(c.gaps) > tol
+
         def trial(frac):
             alpha = frac * alpha_s
             dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, dbounds, c.gaps)
             if c.gaps is None:
                 Xn, Un, Jn = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0)
                 gaps_n = None
-            else:  # gaps above tol: the nodes move by the linear step; below, the closing rollout
+            else:
                 Xn, Un, Jn, gaps_n = jax.lax.cond(
-                    largest_gap(c.gaps) > tol,
+                    node_steps,
                     lambda: node_step(problem, c.X, c.U, dz, dzf, params, t0),
                     lambda: forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0,
                                          gaps=c.gaps))
