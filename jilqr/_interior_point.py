@@ -146,6 +146,7 @@ class _Carry(NamedTuple):
     updates: jax.Array  # barrier updates so far
     kkt: jax.Array  # E_0 of the current point
     kkt_prev: jax.Array  # E_0 of the point before the last accepted step
+    rejected: jax.Array  # the last iteration's line search found no step
     gauss_newton: jax.Array  # the curvature's backward pass failed in this barrier phase
     iteration: jax.Array
     status: jax.Array
@@ -270,7 +271,8 @@ def _linear_step(f_z, K, k, alpha, dbounds, gaps=None):
 
 def _primal_error(lin: _Linearized, du: _Duals, gaps=None):
     """max |g + s|, |h| over every stage and x_N (and the gaps' |c| in multiple shooting)."""
-    parts = [lin.g + du.s, lin.h, lin.gf + du.sf, lin.hf] + ([] if gaps is None else [gaps])
+    parts = [_primal_residual(lin.g, du.s), lin.h, _primal_residual(lin.gf, du.sf), lin.hf] + (
+        [] if gaps is None else [gaps])
     one = jnp.zeros((1,), lin.g.dtype)
     return jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts]))
 
@@ -494,6 +496,9 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     t0 = jnp.asarray(t0, jnp.int32)
     tol = jnp.maximum(jnp.asarray(ip.tol, dtype), 100 * jnp.finfo(dtype).eps)
     barrier_min = tol / 10
+    # IPOPT's acceptable_tol (1e-6), at least 100 tol: float32's tol is 100 eps, and its dual
+    # residual's round-off floor on the 7-DoF arm (1.3e-5) is above it
+    acceptable = jnp.maximum(jnp.asarray(1e-6, dtype), 100 * tol)
     # rho multiplies the round-off of h (eps |x|) into the multipliers' step: at 6.7e7 the
     # dual residual of the point mass stalled at 2.5e-8; 1e6 (float64) keeps it below 1e-9.
     rho_max = 1e6 if jnp.finfo(dtype).bits >= 64 else 1e3
@@ -527,7 +532,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         K=jnp.zeros((N, m, nt), dtype), k=jnp.zeros((N, m), dtype), barrier=mu0, reg=reg0,
         delta=jnp.asarray(1.0, dtype), filter=jnp.full((_FILTER, 2), jnp.inf, dtype),
         filter_at=jnp.asarray(0, jnp.int32), updates=jnp.asarray(0, jnp.int32),
-        kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype), gauss_newton=jnp.array(False),
+        kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype),
+        rejected=jnp.array(False), gauss_newton=jnp.array(False),
         iteration=jnp.asarray(0, jnp.int32),
         status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
         done=~ok0 if active is None else ~ok0 | ~active, history=History.empty(options.max_iterations, dtype),
@@ -552,12 +558,14 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             updates = updates + up.astype(jnp.int32)
             fresh = fresh | up
             E_mu = jnp.where(up, kkt_error(barrier), E_mu)
-        # IPOPT's "acceptable" exit, at its acceptable_tol (1e-6): the KKT error stalled
-        # (no 10 % decrease in an iteration) with the constraints met to tol. Near an
-        # active constraint y / s grows like 1 / mu, and the round-off of the condensed step
-        # then left the dual residual of the disc problem at 2.5e-8 for 180 iterations.
+        # IPOPT's "acceptable" exit, at its acceptable_tol (1e-6, at least 100 tol): the KKT
+        # error stalled (no 10 % decrease in an iteration, or a line search that found no
+        # step, as IPOPT stops where its line search fails at an acceptable point) with the
+        # constraints met to tol. Near an active constraint y / s grows like 1 / mu, and the
+        # round-off of the condensed step then left the dual residual of the disc problem at
+        # 2.5e-8 for 180 iterations; in float32 the arm's stayed at 1.3e-5, above tol.
         E_p = _primal_error(lin, du, c.gaps)
-        stalled = (E_0 <= 1e-6) & (E_0 >= 0.9 * c.kkt_prev) & (E_p <= tol)
+        stalled = (E_0 <= acceptable) & ((E_0 >= 0.9 * c.kkt_prev) | c.rejected) & (E_p <= tol)
         converged = (E_0 <= tol) | stalled
         filt = jnp.where(fresh, jnp.inf, c.filter)  # IPOPT resets the filter with mu
         tau = jnp.maximum(ip.tau_min, 1.0 - barrier)
@@ -694,7 +702,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             stale=accepted, K=jnp.where(bp.ok, bp.K, c.K), k=jnp.where(bp.ok, bp.k, c.k), barrier=barrier,
             reg=jnp.where(converged, c.reg, reg), delta=jnp.where(converged, c.delta, delta), filter=filt,
             filter_at=filter_at, updates=updates, kkt=E_0,
-            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev), gauss_newton=gn_phase, iteration=iteration,
+            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev),
+            rejected=~accepted & ~converged, gauss_newton=gn_phase, iteration=iteration,
             status=status, done=done, history=history, gaps=None if c.gaps is None else sel(gaps_n, c.gaps))
 
     c = jax.lax.while_loop(lambda c: ~c.done, body, init)

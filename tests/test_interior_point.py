@@ -278,6 +278,20 @@ def test_float32(pm_solution):
     assert abs(float(sol.cost) - float(sol64.cost)) <= 1e-4 * float(sol64.cost)
 
 
+def test_float32_with_loose_limits_converges():
+    """Slacks of about 1000 (|u| <= 1000 beside the disc): float32's round-off of g + s is then
+    about 1e-4, above its tol of 100 eps, and was counted as infeasibility (200 iterations,
+    constraint_violation). The reference: the float64 solve of the same problem."""
+    ref = jilqr.solve(PM, X0_PM, pm_start(), pm_params(u_max=1000.0), IP)
+    sol = jilqr.solve(PM, X0_PM.astype(jnp.float32), pm_start(jnp.float32), pm_params(jnp.float32, 1000.0), IP)
+    assert ref.status_name == "converged", ref.message
+    assert sol.U.dtype == jnp.float32
+    assert sol.status_name == "converged", sol.message
+    assert int(sol.iterations) <= 2 * int(ref.iterations)
+    assert float(sol.constraints.violation) <= 1e-4
+    assert abs(float(sol.cost) - float(ref.cost)) <= 1e-4 * float(ref.cost)
+
+
 def test_mpc_warm_starts_duals_and_slacks():
     params = pm_params()
     opts = jilqr.mpc.MPCOptions(solver=IP, max_steps=5)
