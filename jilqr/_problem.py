@@ -30,8 +30,9 @@ class Problem:
     `jax.jit`.
 
     A problem with constraints (the optional keywords `inequality`, `equality`,
-    `final_inequality`, `final_equality`) is solved by an augmented Lagrangian around iLQR
-    (`jilqr.ALOptions`); input box limits stay in ``bounds=``.
+    `final_inequality`, `final_equality`) is solved by the primal-dual interior point
+    (`jilqr.InteriorPointOptions`, the default of `Options`) or by an augmented Lagrangian
+    around iLQR (`Options(constraints=jilqr.ALOptions())`); input box limits stay in ``bounds=``.
 
     Build a `Problem` once and reuse it: a new `Problem` made from freshly created
     functions (a lambda or closure re-created in a loop) is a new static argument, so every
