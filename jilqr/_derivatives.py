@@ -154,16 +154,37 @@ def derivatives(problem: Problem, X, U, params, t0=0) -> Derivatives:
     def f_of_z(z, t):
         return problem.f(z[:n], z[n:], t, params)
 
-    def l_of_z(z, t):
-        return problem.l(z[:n], z[n:], t, params)
-
     if problem.derivatives == "fd":
         f_z = jax.vmap(lambda z, t: central_differences(lambda z: f_of_z(z, t), z, 1 + jnp.abs(z)))(Z, T)
     else:
         f_z = jax.vmap(jax.jacfwd(f_of_z))(Z, T)
+    l_z, l_zz, lf_x, lf_xx = cost_derivatives(problem, X, U, params, t0)
+    return Derivatives(f_z=f_z, l_z=l_z, l_zz=l_zz, lf_x=lf_x, lf_xx=lf_xx)
+
+
+def cost_derivatives(problem: Problem, X, U, params, t0=0):
+    """``(l_z, l_zz, lf_x, lf_xx)`` of `derivatives`, without the dynamics' Jacobians."""
+    T = stage_times(t0, U.shape[0])
+    if not problem.flat:
+        M = problem.manifold
+        nt = M.tangent_dim
+        zero = jnp.zeros((nt + U.shape[-1],), X.dtype)
+
+        def l_local(dz, x, u, t):
+            return problem.l(M.retract(x, dz[:nt]), u + dz[nt:], t, params)
+
+        l_z, l_zz = jax.vmap(lambda x, u, t: _grad_and_hessian(lambda dz: l_local(dz, x, u, t))(zero))(X[:-1], U, T)
+        lf_x, lf_xx = _grad_and_hessian(lambda dx: problem.lf(M.retract(X[-1], dx), T[-1] + 1, params))(zero[:nt])
+        return l_z, l_zz, lf_x, lf_xx
+    n = X.shape[-1]
+    Z = jnp.concatenate([X[:-1], U], axis=1)
+
+    def l_of_z(z, t):
+        return problem.l(z[:n], z[n:], t, params)
+
     l_z, l_zz = jax.vmap(lambda z, t: _grad_and_hessian(lambda z: l_of_z(z, t))(z))(Z, T)
     lf_x, lf_xx = _grad_and_hessian(lambda x: problem.lf(x, T[-1] + 1, params))(X[-1])
-    return Derivatives(f_z=f_z, l_z=l_z, l_zz=l_zz, lf_x=lf_x, lf_xx=lf_xx)
+    return l_z, l_zz, lf_x, lf_xx
 
 
 def _tangent_derivatives(problem: Problem, X, U, params, t0) -> Derivatives:
@@ -175,9 +196,6 @@ def _tangent_derivatives(problem: Problem, X, U, params, t0) -> Derivatives:
     def f_local(dz, x, u, x_next, t):
         return M.difference(x_next, problem.f(M.retract(x, dz[:nt]), u + dz[nt:], t, params))
 
-    def l_local(dz, x, u, t):
-        return problem.l(M.retract(x, dz[:nt]), u + dz[nt:], t, params)
-
     if problem.derivatives == "fd":
         def f_z_stage(x, u, xn, t):  # tangent steps of cbrt(eps), input steps scaled like flat ones
             scale = jnp.concatenate([jnp.ones((nt,), X.dtype), 1 + jnp.abs(u)])
@@ -186,8 +204,7 @@ def _tangent_derivatives(problem: Problem, X, U, params, t0) -> Derivatives:
         def f_z_stage(x, u, xn, t):
             return jax.jacfwd(f_local)(zero, x, u, xn, t)
     f_z = jax.vmap(f_z_stage)(X[:-1], U, X[1:], T)
-    l_z, l_zz = jax.vmap(lambda x, u, t: _grad_and_hessian(lambda dz: l_local(dz, x, u, t))(zero))(X[:-1], U, T)
-    lf_x, lf_xx = _grad_and_hessian(lambda dx: problem.lf(M.retract(X[-1], dx), T[-1] + 1, params))(zero[:nt])
+    l_z, l_zz, lf_x, lf_xx = cost_derivatives(problem, X, U, params, t0)
     return Derivatives(f_z=f_z, l_z=l_z, l_zz=l_zz, lf_x=lf_x, lf_xx=lf_xx)
 
 

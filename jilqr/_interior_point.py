@@ -81,6 +81,19 @@ two-obstacle unicycle the rollout's second-order deviations, accumulated along t
 horizon, kept the filter's accepted steps at 0.002-0.01. A gap-free start takes the very
 steps of single shooting.
 
+The units of the cost. The barrier weight, Tassa's regularization, the tolerances and the
+equalities' penalty are absolute numbers, so the iteration works on the cost times
+1 / max(1, the largest second derivative of the running costs at the start) (IPOPT scales by
+the gradient, which is 0 at most zero-input starts; a terminal weight does not set the
+units: the 7-DoF arm's final cost has 223 there and needs no scaling), and multiplies the
+equalities' penalty by max(1, the scaled largest second derivative, final cost included):
+the multipliers contract by 1 / (1 + rho / H). Measured (bench_constraints.py's six
+problems from the rollout, the cost times 1e2 and 1e4): 43, 65, 12, 26, 15, 34 and 43, 65,
+12, 26, 15, 35 iterations, where the absolute constants took 48, 116, 185, 49, 200
+(max_iterations), 57 and ended at constraint_violation on all six at 1e4; at the units of
+the benchmark 22, 58, 11, 26, 17, 24 (the acrobot, whose terminal weight gives 67.8, 18
+before).
+
 On a state manifold every Jacobian is taken in the tangent space (the constraint functions
 composed with the retraction at dz = 0, as `_derivatives` does for the costs).
 """
@@ -95,7 +108,7 @@ import jax.numpy as jnp
 
 from ._backward_pass import backward_pass
 from ._constraints import constraint_values, final_values, max_violation, stage_values
-from ._derivatives import Derivatives, curvature_points, derivatives, dynamics_curvature
+from ._derivatives import Derivatives, cost_derivatives, curvature_points, derivatives, dynamics_curvature
 from ._iterate import _decrease_mu, _increase_mu
 from ._line_search import forward_pass
 from ._options import InteriorPointOptions, Options
@@ -360,6 +373,27 @@ def _condensed(problem, X, U, params, t0, d: Derivatives, lin: _Linearized, du: 
                        lf_xx=0.5 * (Hf + Hf.T))
 
 
+def cost_scales(problem: Problem, X, U, params, t0):
+    """(scale, curvature) of the cost at (X, U): the iteration multiplies the cost by
+    ``scale = 1 / max(1, running)``, running the largest second derivative of the running
+    costs (their units: an input cost R u^2 has R there; a terminal weight does not set
+    them), and the equalities' penalty by ``curvature = max(1, scale * H)``, H the largest
+    of the running and final costs' (the multipliers' contraction is 1 / (1 + rho / H)).
+    The barrier weight, Tassa's regularization and the tolerances are absolute: without
+    the scale the iteration depended on the units of the cost (module docstring)."""
+    _, l_zz, _, lf_xx = cost_derivatives(problem, X, U, params, t0)
+    one = jnp.ones((), X.dtype)
+    running = jnp.max(jnp.abs(l_zz))
+    H = jnp.maximum(running, jnp.max(jnp.abs(lf_xx)))
+    scale = jnp.where(jnp.isfinite(running) & (running > 1), 1 / jnp.where(running > 1, running, 1.0), one)
+    curvature = jnp.where(jnp.isfinite(H), jnp.maximum(scale * H, 1.0), one)
+    return scale.astype(X.dtype), curvature.astype(X.dtype)
+
+
+def _scaled(d: Derivatives, scale) -> Derivatives:
+    return d._replace(l_z=scale * d.l_z, l_zz=scale * d.l_zz, lf_x=scale * d.lf_x, lf_xx=scale * d.lf_xx)
+
+
 def _merit(cost, g, h, gf, hf, s, sf, barrier, du: _Duals, rho, gaps=None):
     """(theta, phi) of the filter: theta = sum |g + s| (+ sum |c| over the gaps of multiple
     shooting), the inequalities' (and the dynamics') residual (their linearization is exact
@@ -504,9 +538,14 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     rho_max = 1e6 if jnp.finfo(dtype).bits >= 64 else 1e3
 
     def penalty(barrier):  # rho grows as mu falls: the multipliers' contraction 1 / (1 + rho sigma)
-        return jnp.clip(ip.equality_penalty * ip.barrier_init / barrier, ip.equality_penalty, rho_max)
-    mu0 = jnp.asarray(ip.barrier_init if barrier is None else barrier, dtype)
-    cost = trajectory_cost(problem, X, U, params, t0)
+        return curvature * jnp.clip(ip.equality_penalty * ip.barrier_init / barrier, ip.equality_penalty, rho_max)
+    # the iteration works on the cost times `scale` (`cost_scales`): its multipliers and
+    # barrier weight are those of the scaled cost, and go in and out divided by it
+    scale, curvature = cost_scales(problem, X, U, params, t0)
+    mu0 = jnp.asarray(ip.barrier_init, dtype) if barrier is None else scale * jnp.asarray(barrier, dtype)
+    cost = scale * trajectory_cost(problem, X, U, params, t0)
+    if multipliers is not None:
+        multipliers = jax.tree.map(lambda a: scale * a, multipliers)
     slacks = None if penalties is None else penalties._replace(equality=penalties.equality * 0,
                                                                final_equality=penalties.final_equality * 0)
     duals = initial_duals(problem, X, U, params, t0, mu0, multipliers, slacks)
@@ -543,7 +582,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
 
     def body(c: _Carry) -> _Carry:
         derivs, lin = jax.lax.cond(
-            c.stale, lambda: (derivatives(problem, c.X, c.U, params, t0), linearize(problem, c.X, c.U, params, t0)),
+            c.stale, lambda: (_scaled(derivatives(problem, c.X, c.U, params, t0), scale),
+                              linearize(problem, c.X, c.U, params, t0)),
             lambda: (c.derivs, c.lin))
         du = c.duals
         # The barrier schedule (IPOPT's monotone rule), at most a few updates per iteration.
@@ -625,6 +665,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
                     lambda: node_step(problem, c.X, c.U, dz, dzf, params, t0),
                     lambda: forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0,
                                          gaps=c.gaps))
+            Jn = scale * Jn
             v = constraint_values(problem, Xn, Un, params, t0)
             # The slack of a constraint that the new point meets by more than the linear
             # model says is raised to -g (a "magic step": g + s and -mu log s both fall).
@@ -687,13 +728,13 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         j = jnp.minimum(c.iteration, options.max_iterations - 1)
         record = ~converged
         history = History(
-            cost=h.cost.at[j].set(jnp.where(record, jnp.where(accepted, Jn, c.cost), h.cost[j])),
+            cost=h.cost.at[j].set(jnp.where(record, jnp.where(accepted, Jn, c.cost) / scale, h.cost[j])),
             mu=h.mu.at[j].set(jnp.where(record, c.reg, h.mu[j])),
             alpha=h.alpha.at[j].set(jnp.where(record & accepted, a_taken, h.alpha[j])),
             expected_reduction=h.expected_reduction.at[j].set(
-                jnp.where(record, -(a_taken * bp.dV1 + a_taken**2 * bp.dV2), h.expected_reduction[j])),
+                jnp.where(record, -(a_taken * bp.dV1 + a_taken**2 * bp.dV2) / scale, h.expected_reduction[j])),
             actual_reduction=h.actual_reduction.at[j].set(
-                jnp.where(record & accepted, c.cost - Jn, h.actual_reduction[j])),
+                jnp.where(record & accepted, (c.cost - Jn) / scale, h.actual_reduction[j])),
             accepted=h.accepted.at[j].set(jnp.where(record, accepted, h.accepted[j])),
         )
         sel = lambda a, b: jax.tree.map(lambda u, v: jnp.where(accepted, u, v), a, b)  # noqa: E731
@@ -712,14 +753,15 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     status = jnp.where((c.status != Status.CONVERGED) & (c.status != Status.NONFINITE) & (violation > ip.tol),
                        Status.CONSTRAINT_VIOLATION, c.status).astype(jnp.int32)
     du = c.duals
-    mult = Multipliers(du.y, du.lam, du.yf, du.lamf)
+    mult = Multipliers(du.y / scale, du.lam / scale, du.yf / scale, du.lamf / scale)
     slacks = Multipliers(du.s, jnp.zeros_like(du.lam), du.sf, jnp.zeros_like(du.lamf))
     rho = penalty(c.barrier)
     # `penalties` carries the slacks on the inequality rows: what MPC shifts and hands back
     # as the next step's warm start (`ip_iterate`'s `penalties`).
     pen = Multipliers(du.s, jnp.full_like(du.lam, rho), du.sf, jnp.full_like(du.lamf, rho))
     info = ConstraintInfo(violation=violation, multipliers=mult, penalties=pen, outer_iterations=c.updates,
-                          inner_iterations=c.iteration, slacks=slacks, barrier=c.barrier, kkt_error=c.kkt)
+                          inner_iterations=c.iteration, slacks=slacks, barrier=c.barrier / scale,
+                          kkt_error=c.kkt)
     return Solution(X=c.X, U=c.U, K=c.K, k=c.k, cost=trajectory_cost(problem, c.X, c.U, params, t0),
                     iterations=c.iteration, converged=status == Status.CONVERGED, status=status, mu=c.reg,
                     history=c.history, constraints=info,

@@ -292,6 +292,31 @@ def test_float32_with_loose_limits_converges():
     assert abs(float(sol.cost) - float(ref.cost)) <= 1e-4 * float(ref.cost)
 
 
+def pm_l_weighted(x, u, p):
+    return p["w"] * pm_l(x, u, p)
+
+
+PM_WEIGHTED = jilqr.Problem(pm_f, pm_l_weighted, pm_lf, inequality=pm_ineq, final_equality=pm_goal)
+
+
+@pytest.mark.parametrize("w", [1e2, 1e4])
+def test_the_units_of_the_cost_do_not_matter(pm_solution, w):
+    """The cost times w has the same minimizer, multipliers times w. Unscaled, the barrier,
+    the equalities' penalty and the tolerances are absolute: at w = 1e4 the solve ended at
+    constraint_violation after 200 iterations (1e2: 48 instead of 22). The reference: the KKT
+    conditions of the weighted problem from scratch, and the unweighted solution."""
+    params, sol1 = pm_solution
+    pw = dict(params, w=jnp.asarray(w))
+    sol = jilqr.solve(PM_WEIGHTED, X0_PM, pm_start(), pw, IP)
+    assert sol.status_name == "converged", sol.message
+    assert int(sol.iterations) <= 2 * int(sol1.iterations), (int(sol.iterations), int(sol1.iterations))
+    stat, comp, viol, ymin = kkt_residuals(PM_WEIGHTED, X0_PM, sol, pw)
+    assert stat <= 1e-6 * w and comp <= 1e-7 * w and viol <= 1e-8 and ymin >= 0.0, (stat, comp, viol)
+    np.testing.assert_allclose(np.asarray(sol.U), np.asarray(sol1.U), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(sol.constraints.multipliers.final_equality) / w,
+                               np.asarray(sol1.constraints.multipliers.final_equality), rtol=1e-5, atol=1e-8)
+
+
 def test_mpc_warm_starts_duals_and_slacks():
     params = pm_params()
     opts = jilqr.mpc.MPCOptions(solver=IP, max_steps=5)
