@@ -804,3 +804,44 @@ def test_damping_given_in_params_is_implicit_like_mujocos(backend):
     d0 = random_state(model.mj_model, np.random.default_rng(9))
     X0 = np.asarray(run(jnp.asarray(x0), jnp.asarray(U), model.default_params()))
     np.testing.assert_allclose(X0, _mj_rollout(model.mj_model, d0, U), atol=1e-10, rtol=0)
+
+
+@pytest.mark.slow
+def test_panda_reach_with_joint_ranges_and_an_obstacle_in_float32():
+    """The 7-DoF arm with its joint ranges, a sphere its elbow stays out of and its torque
+    limits, in float32 (the GPU default): its dual residual's round-off floor (1.3e-5) sits
+    above float32's tol (100 eps), and it ended at regularization_limit after 49 iterations
+    until a failed line search at an acceptable point counted as convergence. The reference:
+    the float64 solve of the same problem, which float32's tol allows to about 2e-3."""
+    model = jm.load(robot_urdf("panda_description/urdf/panda.urdf"),
+                    locked={"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0}, meshes=False, timestep=0.01)
+    limits = model.joint_limits()
+
+    def build(dtype):
+        x0 = jnp.concatenate([jnp.asarray([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785], dtype), jnp.zeros(7, dtype)])
+        target = model.body_position(x0, "panda_hand") + jnp.asarray([0.1, 0.2, -0.1], dtype)
+        centre = jnp.asarray([-0.08, 0.03, 0.72], dtype)
+        hand = jilqr.costs.gauss_newton(lambda x: model.body_position(x, "panda_hand") - target)
+
+        def running(x, u, p):
+            return 0.01 * (10.0 * hand(x) + 0.005 * jnp.sum((x - x0) ** 2) + 5e-5 * jnp.sum(u * u))
+
+        def final(x, p):
+            return 1000.0 * hand(x) + 0.005 * jnp.sum((x - x0) ** 2)
+
+        def ineq(x, u, p):
+            d = model.body_position(x, "panda_link4") - centre
+            return jnp.concatenate([limits(x), (0.08**2 - d @ d)[None]])
+
+        problem = model.problem(running, final, inequality=ineq)
+        U0 = jnp.tile(model.gravity_compensation(x0), (100, 1)).astype(dtype)
+        bounds = tuple(jnp.asarray(b, dtype) for b in model.ctrl_bounds())
+        return jilqr.solve(problem, x0, U0, bounds=bounds)
+
+    ref = build(jnp.float64)
+    sol = build(jnp.float32)
+    assert ref.status_name == "converged", ref.message
+    assert sol.U.dtype == jnp.float32
+    assert sol.status_name == "converged", sol.message
+    assert float(sol.constraints.violation) <= 1e-4
+    assert abs(float(sol.cost) - float(ref.cost)) <= 2e-3 * float(ref.cost), (float(sol.cost), float(ref.cost))
