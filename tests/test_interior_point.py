@@ -408,6 +408,22 @@ def test_gradient_matches_finite_differences(pm_solution):
     assert abs(g - fd) <= 1e-5 * max(1.0, abs(fd)), (g, fd)
 
 
+def test_gradient_of_a_weighted_cost_matches_finite_differences(pm_solution):
+    """The same gradient with the cost times 1e4 (the iteration scales it down by 1e-3, and
+    its multipliers come back in the cost's units for the implicit tangent)."""
+    params, _ = pm_solution
+    tight = IP.replace(constraints=jilqr.InteriorPointOptions(tol=1e-10))
+
+    def cost(gx):
+        p = {**params, "goal": params["goal"].at[0].set(gx), "w": jnp.asarray(1e4)}
+        return jilqr.solve(PM_WEIGHTED, X0_PM, pm_start(), p, tight).cost
+
+    g = float(jax.grad(cost)(1.5))
+    h = 1e-5
+    fd = (float(cost(1.5 + h)) - float(cost(1.5 - h))) / (2 * h)
+    assert abs(g - fd) <= 1e-5 * max(1.0, abs(fd)), (g, fd)
+
+
 IP_MS = IP.replace(shooting="multiple")
 
 
