@@ -691,20 +691,35 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             ok = inside & finite & better & not_dominated & (theta <= theta_max)
             return ok, (Xn, Un, Jn, _Duals(s, y, lam, sf, yf, lamf), theta, phi, gaps_n)
 
-        # Staged, as Options(line_search="staged"): the full step first, and the parallel
-        # search (vmap) over the other step sizes only where it is rejected (near the
-        # solution almost never). Under vmap the cond becomes a select: the parallel search.
-        ok1, out1 = trial(alphas[0])
+        if options.line_search == "sequential":
+            # One step size after the other, largest first, up to the first acceptable one:
+            # the trial traced once (the constrained 7-DoF arm's first call 20 s against 47 s
+            # staged), and the fewest rollouts where the full step is often shortened.
+            def next_trial(carry):
+                j, _, _ = carry
+                ok, out = trial(alphas[j])
+                return j + 1, ok, out
 
-        def rest():
-            oks, outs = jax.vmap(trial)(alphas[1:])
-            j = jnp.argmax(oks)
-            return oks[j], jax.tree.map(lambda a: a[j], outs), j + 1
-
-        if len(options.alphas) > 1:
-            ok_any, pick, i = jax.lax.cond(ok1, lambda: (ok1, out1, jnp.asarray(0)), rest)
+            blank = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(trial, alphas[0])[1])
+            j_end, ok_any, pick = jax.lax.while_loop(
+                lambda carry: ~carry[1] & (carry[0] < len(options.alphas)), next_trial,
+                (jnp.asarray(0), jnp.array(False), blank))
+            i = j_end - 1
         else:
-            ok_any, pick, i = ok1, out1, jnp.asarray(0)
+            # Staged, as Options(line_search="staged"): the full step first, and the parallel
+            # search (vmap) over the other step sizes only where it is rejected (near the
+            # solution almost never). Under vmap the cond becomes a select: the parallel search.
+            ok1, out1 = trial(alphas[0])
+
+            def rest():
+                oks, outs = jax.vmap(trial)(alphas[1:])
+                j = jnp.argmax(oks)
+                return oks[j], jax.tree.map(lambda a: a[j], outs), j + 1
+
+            if len(options.alphas) > 1:
+                ok_any, pick, i = jax.lax.cond(ok1, lambda: (ok1, out1, jnp.asarray(0)), rest)
+            else:
+                ok_any, pick, i = ok1, out1, jnp.asarray(0)
         found = ok_any & bp.ok
         Xn, Un, Jn, dn, theta, phi, gaps_n = pick
         accepted = found & ~converged

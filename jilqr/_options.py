@@ -321,7 +321,10 @@ class Options:
             Panda reach of benchmarks/bench_robots.py); under reverse-mode autodiff through
             the iterations (`UnrolledAdjoint`) it is the staged search. The default stays
             ``"parallel"`` so that single solves keep their results; `jilqr.mpc.MPCOptions`
-            and `jilqr.sweep` use the staged search.
+            and `jilqr.sweep` use the staged search. The interior point runs its staged
+            search for ``"parallel"`` and ``"staged"``; with ``"sequential"`` it traces its
+            trial step once, which compiles faster (the 7-DoF arm with joint ranges, an
+            obstacle and bounds: first call 13 s against 47 s, the same 45 iterations).
         hessian: ``"gauss-newton"`` (default: second derivatives of the dynamics dropped,
             as in the paper, trajax and Crocoddyl) or ``"exact"`` (DDP: adds V'_x . f_zz to
             Q_xx, Q_uu and Q_ux, computed as the Hessian in z of the scalar V'_x^T f(x, u)).

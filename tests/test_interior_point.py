@@ -269,6 +269,24 @@ def test_vmap_matches_single_solves():
         np.testing.assert_allclose(np.asarray(batch.U[i]), np.asarray(one.U), atol=1e-9)
 
 
+def test_sequential_line_search_takes_the_same_steps(pm_solution):
+    """`Options(line_search="sequential")`: the step sizes one after the other (the trial
+    traced once) accept the staged search's alpha, so the solve is the same; under vmap too.
+    The reference: the KKT conditions from scratch."""
+    params, staged = pm_solution
+    seq = IP.replace(line_search="sequential")
+    sol = jilqr.solve(PM, X0_PM, pm_start(), params, seq)
+    assert sol.status_name == "converged", sol.message
+    assert int(sol.iterations) == int(staged.iterations)
+    np.testing.assert_allclose(np.asarray(sol.U), np.asarray(staged.U), atol=1e-10)
+    stat, comp, viol, ymin = kkt_residuals(PM, X0_PM, sol, params)
+    assert stat <= 1e-6 and comp <= 1e-7 and viol <= 1e-8 and ymin >= 0.0, (stat, comp, viol)
+    x0s = jnp.stack([X0_PM, X0_PM + jnp.array([0.0, 0.05, 0.0, 0.0])])
+    batch = jax.vmap(lambda x0: jilqr.solve(PM, x0, pm_start(), params, seq))(x0s)
+    assert np.all(np.asarray(batch.status) == jilqr.Status.CONVERGED), batch.status
+    np.testing.assert_allclose(np.asarray(batch.U[0]), np.asarray(sol.U), atol=1e-9)
+
+
 def test_float32(pm_solution):
     params64, sol64 = pm_solution
     sol = jilqr.solve(PM, X0_PM.astype(jnp.float32), pm_start(jnp.float32), pm_params(jnp.float32), IP)
