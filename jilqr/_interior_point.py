@@ -159,7 +159,6 @@ class _Carry(NamedTuple):
     updates: jax.Array  # barrier updates so far
     kkt: jax.Array  # E_0 of the current point
     kkt_prev: jax.Array  # E_0 of the point before the last accepted step
-    rejected: jax.Array  # the last iteration's line search found no step
     gauss_newton: jax.Array  # the curvature's backward pass failed in this barrier phase
     iteration: jax.Array
     status: jax.Array
@@ -385,7 +384,7 @@ def cost_scales(problem: Problem, X, U, params, t0):
     one = jnp.ones((), X.dtype)
     running = jnp.max(jnp.abs(l_zz))
     H = jnp.maximum(running, jnp.max(jnp.abs(lf_xx)))
-    scale = jnp.where(jnp.isfinite(running) & (running > 1), 1 / jnp.where(running > 1, running, 1.0), one)
+    scale = 1 / jnp.where(jnp.isfinite(running) & (running > 1), running, one)
     curvature = jnp.where(jnp.isfinite(H), jnp.maximum(scale * H, 1.0), one)
     return scale.astype(X.dtype), curvature.astype(X.dtype)
 
@@ -537,11 +536,12 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     # dual residual of the point mass stalled at 2.5e-8; 1e6 (float64) keeps it below 1e-9.
     rho_max = 1e6 if jnp.finfo(dtype).bits >= 64 else 1e3
 
-    def penalty(barrier):  # rho grows as mu falls: the multipliers' contraction 1 / (1 + rho sigma)
-        return curvature * jnp.clip(ip.equality_penalty * ip.barrier_init / barrier, ip.equality_penalty, rho_max)
     # the iteration works on the cost times `scale` (`cost_scales`): its multipliers and
     # barrier weight are those of the scaled cost, and go in and out divided by it
     scale, curvature = cost_scales(problem, X, U, params, t0)
+
+    def penalty(barrier):  # rho grows as mu falls: the multipliers' contraction 1 / (1 + rho sigma)
+        return curvature * jnp.clip(ip.equality_penalty * ip.barrier_init / barrier, ip.equality_penalty, rho_max)
     mu0 = jnp.asarray(ip.barrier_init, dtype) if barrier is None else scale * jnp.asarray(barrier, dtype)
     cost = scale * trajectory_cost(problem, X, U, params, t0)
     if multipliers is not None:
@@ -571,8 +571,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         K=jnp.zeros((N, m, nt), dtype), k=jnp.zeros((N, m), dtype), barrier=mu0, reg=reg0,
         delta=jnp.asarray(1.0, dtype), filter=jnp.full((_FILTER, 2), jnp.inf, dtype),
         filter_at=jnp.asarray(0, jnp.int32), updates=jnp.asarray(0, jnp.int32),
-        kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype),
-        rejected=jnp.array(False), gauss_newton=jnp.array(False),
+        kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype), gauss_newton=jnp.array(False),
         iteration=jnp.asarray(0, jnp.int32),
         status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
         done=~ok0 if active is None else ~ok0 | ~active, history=History.empty(options.max_iterations, dtype),
@@ -605,7 +604,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         # round-off of the condensed step then left the dual residual of the disc problem at
         # 2.5e-8 for 180 iterations; in float32 the arm's stayed at 1.3e-5, above tol.
         E_p = _primal_error(lin, du, c.gaps)
-        stalled = (E_0 <= acceptable) & ((E_0 >= 0.9 * c.kkt_prev) | c.rejected) & (E_p <= tol)
+        rejected = ~c.stale  # the last iteration's line search found no step (stale = accepted)
+        stalled = (E_0 <= acceptable) & ((E_0 >= 0.9 * c.kkt_prev) | rejected) & (E_p <= tol)
         converged = (E_0 <= tol) | stalled
         filt = jnp.where(fresh, jnp.inf, c.filter)  # IPOPT resets the filter with mu
         tau = jnp.maximum(ip.tau_min, 1.0 - barrier)
@@ -693,7 +693,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
 
         if options.line_search == "sequential":
             # One step size after the other, largest first, up to the first acceptable one:
-            # the trial traced once (the constrained 7-DoF arm's first call 20 s against 47 s
+            # the trial traced once (the constrained 7-DoF arm's first call 13 s against 47 s
             # staged), and the fewest rollouts where the full step is often shortened.
             def next_trial(carry):
                 j, _, _ = carry
@@ -758,8 +758,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             stale=accepted, K=jnp.where(bp.ok, bp.K, c.K), k=jnp.where(bp.ok, bp.k, c.k), barrier=barrier,
             reg=jnp.where(converged, c.reg, reg), delta=jnp.where(converged, c.delta, delta), filter=filt,
             filter_at=filter_at, updates=updates, kkt=E_0,
-            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev),
-            rejected=~accepted & ~converged, gauss_newton=gn_phase, iteration=iteration,
+            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev), gauss_newton=gn_phase, iteration=iteration,
             status=status, done=done, history=history, gaps=None if c.gaps is None else sel(gaps_n, c.gaps))
 
     c = jax.lax.while_loop(lambda c: ~c.done, body, init)
