@@ -576,6 +576,53 @@ def run_methods(quick: bool = False, rounds: int = 9, interpolated: bool = False
     return rows
 
 
+HESSIANS = ("gauss-newton", "constraints", "auto", "exact")
+
+
+def hessians(batch: int = 32, rounds: int = 5):
+    """`InteriorPointOptions(hessian=...)` compared: iterations and cost on the six problems
+    from their rollouts and on benchmarks/fingerprint.py's unicycle around a disc (600
+    iterations at most), and vmapped solves from `batch` perturbed starts (x0 + 0.02 N(0, 1))
+    of three of them, round-robin ("constraints" against "auto")."""
+    import fingerprint
+
+    def options(h, **kw):
+        return jilqr.Options(constraints=jilqr.InteriorPointOptions(hessian=h), **kw)
+
+    rows = []
+    cases = method_cases(arm=False)
+    for case in cases:
+        problem = jilqr_problem(case)
+        for h in HESSIANS:
+            sol = jilqr.solve(problem, jnp.asarray(case.x0), jnp.asarray(case.U0), None, options(h))
+            rows.append({"problem": case.name, "hessian": h, "status": jilqr.Status.name_of(sol.status),
+                         "iterations": int(sol.iterations), "cost": float(sol.cost)})
+            print(rows[-1], flush=True)
+    disc, x0, params = fingerprint.obstacle_unicycle(jilqr)
+    for h in HESSIANS:
+        sol = jilqr.solve(disc, x0, jnp.zeros((60, 2)), params, options(h, max_iterations=600), bounds=(-2.0, 2.0))
+        rows.append({"problem": "fingerprint's unicycle around a disc, |u| <= 2 (N=60)", "hessian": h,
+                     "status": jilqr.Status.name_of(sol.status), "iterations": int(sol.iterations),
+                     "cost": float(sol.cost)})
+        print(rows[-1], flush=True)
+    batched = []
+    for case in (cases[0], cases[1], cases[3]):
+        problem = jilqr_problem(case)
+        x0, U0 = jnp.asarray(case.x0), jnp.asarray(case.U0)
+        starts = x0[None] + 0.02 * jax.random.normal(jax.random.PRNGKey(0), (batch, x0.shape[0]), x0.dtype)
+        fns = {h: jax.jit(jax.vmap(lambda x, o=options(h): jilqr.solve(problem, x, U0, None, o)))
+               for h in ("constraints", "auto")}
+        rr = round_robin({h: (lambda f=f: f(starts).U) for h, f in fns.items()}, rounds=rounds)
+        for h, f in fns.items():
+            sol = f(starts)
+            batched.append({"problem": case.name, "hessian": h, "batch": batch,
+                            "converged": int(np.sum(np.asarray(sol.converged))),
+                            "max_iterations": int(np.max(np.asarray(sol.iterations))),
+                            "solve_s": rr.median[h], "ratio": rr.ratio[h]})
+            print(batched[-1], flush=True)
+    return {"rows": rows, "batched": batched}
+
+
 def methods_table(rows) -> str:
     lines = ["| problem | method | status | iterations | cost | rel. to IPOPT | violation | solve (ms) |",
              "|---|---|---|---|---|---|---|---|"]
@@ -594,7 +641,11 @@ def main():
     ap.add_argument("--schedules", action="store_true", help="the augmented Lagrangian's schedule study instead")
     ap.add_argument("--only", default=None, help="only the problems whose name contains this text (a trial run: "
                     "nothing is written without --out)")
+    ap.add_argument("--hessians", action="store_true", help="the interior point's stage Hessians compared instead")
     args = ap.parse_args()
+    if args.hessians:
+        write_result(args.out or "bench_constraints_hessians.json", hessians())
+        return
     if args.schedules:
         rows = run(args.quick)
         mpc = {"adaptive": mpc_warm(), "lean": mpc_warm(al=jilqr.ALOptions.lean())}

@@ -107,6 +107,7 @@ import jax
 import jax.numpy as jnp
 
 from ._backward_pass import backward_pass
+from ._batching import update_if
 from ._constraints import constraint_values, final_values, max_violation, stage_values
 from ._derivatives import Derivatives, cost_derivatives, curvature_points, derivatives, dynamics_curvature
 from ._iterate import _decrease_mu, _increase_mu
@@ -160,6 +161,8 @@ class _Carry(NamedTuple):
     kkt: jax.Array  # E_0 of the current point
     kkt_prev: jax.Array  # E_0 of the point before the last accepted step
     gauss_newton: jax.Array  # the curvature's backward pass failed in this barrier phase
+    full: jax.Array  # the last accepted step was the full step (alpha = 1)
+    newton: jax.Array  # hessian="auto": the dynamics' curvature from now on (the step's rate was linear)
     iteration: jax.Array
     status: jax.Array
     done: jax.Array
@@ -518,6 +521,9 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
                                   "backward_pass='sequential'; for the parallel backward pass use "
                                   "Options(constraints=jilqr.ALOptions())")
     exact = ip.hessian == "exact"  # the dynamics' curvature too
+    # "auto": the dynamics' curvature too, once the full steps' rate was seen to be linear;
+    # without second derivatives (derivatives="fd") the constraints' curvature alone
+    auto = ip.hessian == "auto" and problem.derivatives != "fd"
     if exact and problem.derivatives == "fd":
         raise NotImplementedError("InteriorPointOptions(hessian='exact') needs the dynamics' second "
                                   "derivatives, which Problem(derivatives='fd') does not provide; use "
@@ -572,6 +578,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         delta=jnp.asarray(1.0, dtype), filter=jnp.full((_FILTER, 2), jnp.inf, dtype),
         filter_at=jnp.asarray(0, jnp.int32), updates=jnp.asarray(0, jnp.int32),
         kkt=jnp.asarray(jnp.inf, dtype), kkt_prev=jnp.asarray(jnp.inf, dtype), gauss_newton=jnp.array(False),
+        full=jnp.array(False), newton=jnp.array(False),
         iteration=jnp.asarray(0, jnp.int32),
         status=jnp.where(ok0, Status.MAX_ITERATIONS, Status.NONFINITE).astype(jnp.int32),
         done=~ok0 if active is None else ~ok0 | ~active, history=History.empty(options.max_iterations, dtype),
@@ -617,7 +624,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         # terms alone where that backward pass fails (an indefinite stage near a concave
         # obstacle): Tassa's regularization then rises only where neither is positive definite.
         cd_gn = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, False)
-        gn_phase = jnp.array(True)
+        gn_phase, newton = jnp.array(True), c.newton
         if ip.hessian == "gauss-newton":
             bp = backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp, gaps=c.gaps)
         else:
@@ -625,7 +632,30 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             # Gauss-Newton for the rest of the barrier phase once the curvature's pass failed
             gn_phase = c.gauss_newton & ~fresh
             cd = jax.tree.map(lambda a, b: jnp.where(gn_phase, a, b), cd_gn, cd)
-            bp = backward_pass(cd, c.reg, bounds=dbounds, second_order=second, qp=options.qp, gaps=c.gaps)
+            if auto:
+                # Near the solution (KKT error at most 1e-2), a full step that took off less
+                # than half of it: the neglected costate terms set a linear rate (the
+                # fingerprint's unicycle around a disc: 7 % per iteration, unconverged after
+                # 600; 111 with them). From then on the dynamics' curvature is added wherever
+                # that backward pass succeeds (near a concave obstacle it may not: the step
+                # is then the constraints' one).
+                newton = c.newton | (c.full & (E_0 <= 1e-2) & (E_0 < c.kkt_prev) & (E_0 > 0.5 * c.kkt_prev))
+
+                # The constraints' pass, and the one with the dynamics' curvature where it is
+                # wanted and succeeds; under vmap only the members that want it pay for it
+                # (`update_if`: the dynamics' Hessians cost the 7-DoF arm 6 times its iteration).
+                bp = backward_pass(cd, c.reg, bounds=dbounds, qp=options.qp, gaps=c.gaps)
+
+                def with_dynamics(bp, cd, reg, X, U, params, t0, dbounds, gaps):
+                    pts = (dynamics_curvature(problem, params, n), curvature_points(problem, X, U, t0))
+                    b = backward_pass(cd, reg, bounds=dbounds, second_order=pts, qp=options.qp, gaps=gaps)
+                    return jax.tree.map(lambda a, o: jnp.where(b.ok, a, o), b, bp)
+
+                bp = update_if(newton & ~gn_phase, with_dynamics, bp, cd, c.reg, c.X, c.U, params, t0, dbounds,
+                               c.gaps, batched=options.batch_decisions)
+            else:
+                newton = c.newton
+                bp = backward_pass(cd, c.reg, bounds=dbounds, second_order=second, qp=options.qp, gaps=c.gaps)
             curv_failed = ~bp.ok & ~gn_phase
             bp = jax.lax.cond(curv_failed, lambda: backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp,
                                                                       gaps=c.gaps),
@@ -758,7 +788,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             stale=accepted, K=jnp.where(bp.ok, bp.K, c.K), k=jnp.where(bp.ok, bp.k, c.k), barrier=barrier,
             reg=jnp.where(converged, c.reg, reg), delta=jnp.where(converged, c.delta, delta), filter=filt,
             filter_at=filter_at, updates=updates, kkt=E_0,
-            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev), gauss_newton=gn_phase, iteration=iteration,
+            kkt_prev=jnp.where(accepted, E_0, c.kkt_prev), gauss_newton=gn_phase,
+            full=jnp.where(accepted, a_taken >= 1, c.full), newton=newton, iteration=iteration,
             status=status, done=done, history=history, gaps=None if c.gaps is None else sel(gaps_n, c.gaps))
 
     c = jax.lax.while_loop(lambda c: ~c.done, body, init)

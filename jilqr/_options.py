@@ -231,7 +231,12 @@ class InteriorPointOptions:
             1 / sqrt(eps) (6.7e7 in float64). The fixed point is the exact KKT point for any
             rho; rho sets how far each multiplier step goes (the multipliers' error
             contracts by about 1 / (1 + rho sigma) per iteration).
-        hessian: The stage Hessian. ``"constraints"`` (default): the costs' Hessians, the
+        hessian: The stage Hessian. ``"auto"`` (default): ``"constraints"``, and once, near
+            the solution (KKT error at most 1e-2), a full step took off less than half of the
+            KKT error (the linear rate of the neglected costate terms), the dynamics' second
+            derivatives too wherever that backward pass succeeds; without second derivatives
+            (``Problem(derivatives="fd")``) ``"constraints"``.
+            ``"constraints"``: the costs' Hessians, the
             slacks' ``G^T (y / s) G``, the equalities' ``rho C^T C`` and the constraints'
             second derivatives times their multipliers, without the dynamics' second
             derivatives; in an iteration where that backward pass fails (an indefinite stage
@@ -240,10 +245,12 @@ class InteriorPointOptions:
             ``"gauss-newton"``: always without the constraints' second derivatives.
             ``"exact"``: ``"constraints"`` plus the dynamics' second derivatives times the
             costates (as ``Options(hessian="exact")``), with the same fallback. Measured
-            (benchmarks/bench_constraints.py, iterations on its six problems):
-            ``"gauss-newton"`` 28, 60, 18, 26, 17, 30; ``"constraints"`` 22, 58, 18, 26,
-            23, 24; ``"exact"`` 22, 200 (no convergence), 18, 63, 23, 110, and each iteration
-            costs the dynamics' Hessians. With the first two the two-obstacle unicycle ends
+            (benchmarks/bench_constraints.py, iterations on its six problems from their
+            rollouts): ``"gauss-newton"`` 28, 60, 11, 26, 17, 30; ``"constraints"`` 22, 58,
+            11, 26, 17, 24; ``"exact"`` 22, 200 (no convergence), 11, 63, 17, 110, and each
+            iteration costs the dynamics' Hessians; ``"auto"`` 22, 51, 11, 26, 17, 24, and
+            benchmarks/fingerprint.py's unicycle around a disc 111 where ``"constraints"``
+            is unconverged after 600. With all but ``"exact"`` the two-obstacle unicycle ends
             in its other local minimum (J 2.0212 against IPOPT's 1.8769).
 
     Raises:
@@ -257,11 +264,11 @@ class InteriorPointOptions:
     theta_mu: float = 1.5
     tau_min: float = 0.99
     equality_penalty: float = 10.0
-    hessian: str = "constraints"
+    hessian: str = "auto"
 
     def __post_init__(self):
-        if self.hessian not in ("gauss-newton", "constraints", "exact"):
-            raise ValueError(f"hessian must be 'gauss-newton', 'constraints' or 'exact', got {self.hessian!r}")
+        if self.hessian not in ("gauss-newton", "constraints", "auto", "exact"):
+            raise ValueError(f"hessian must be 'gauss-newton', 'constraints', 'auto' or 'exact', got {self.hessian!r}")
         if not self.tol > 0 or not self.barrier_init > 0 or not self.equality_penalty > 0:
             raise ValueError("InteriorPointOptions: tol, barrier_init and equality_penalty must be > 0")
         if not 0 < self.kappa_mu < 1 or not 1 < self.theta_mu < 2 or not 0 < self.tau_min < 1:

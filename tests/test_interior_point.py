@@ -546,3 +546,60 @@ def test_the_default_is_the_interior_point_and_says_what_converged(pm_solution):
     assert list(both.message) == [sol.message] * 2
     al = jilqr.solve(PM, X0_PM, pm_start(), params, jilqr.Options(constraints=jilqr.ALOptions()))
     assert al.constraints.barrier is None and "cost decrease" in al.message, al.message
+
+
+def _disc(x, u, p):
+    return jnp.stack([0.25 - jnp.sum((x[:2] - jnp.asarray([-1.0, -0.5])) ** 2)])
+
+
+def _at_origin(x, p):
+    return x[:2]
+
+
+def test_the_dynamics_curvature_once_the_rate_is_linear():
+    """The unicycle system (its costs: state weight 10, so large costates) around a disc
+    on its straight path, its final position held at the origin, speeds within +-2: with
+    the constraints' curvature alone its full steps converge at a linear rate (about 7 %
+    per iteration; 150 iterations end unconverged), and `hessian="auto"` (the default)
+    then adds the dynamics' curvature and converges. The KKT conditions of the returned
+    point from scratch: the Lagrangian's gradient, projected where an input is on its
+    bound."""
+    from jilqr.systems import unicycle
+
+    base = unicycle.PROBLEM
+    problem = jilqr.Problem(base.dynamics, base.running_cost, base.final_cost, inequality=_disc,
+                            final_equality=_at_origin)
+    params = unicycle.default_params(jnp.float64)
+    x0, U0, lim = jnp.asarray([-2.0, -1.0, 0.3]), jnp.zeros((60, 2)), 2.0
+    opts = jilqr.Options(max_iterations=150)
+    sol = jilqr.solve(problem, x0, U0, params, opts, bounds=(-lim, lim))
+    assert sol.status_name == "converged", sol.message
+    mult = sol.constraints.multipliers
+
+    def lagrangian(U):
+        X = rollout(problem, x0, U, params)
+        v = jilqr.constraint_values(problem, X, U, params)
+        return (jilqr.trajectory_cost(problem, X, U, params) + jnp.sum(mult.inequality * v.inequality)
+                + jnp.sum(mult.final_equality * v.final_equality))
+
+    grad = np.array(jax.grad(lagrangian)(sol.U))
+    U = np.asarray(sol.U)
+    grad[(U >= lim - 1e-5) & (grad < 0)] = 0.0  # on the upper bound, a descent that goes up
+    grad[(U <= -lim + 1e-5) & (grad > 0)] = 0.0
+    v = jilqr.constraint_values(problem, sol.X, sol.U, params)
+    assert np.max(np.abs(grad)) < 1e-5, np.max(np.abs(grad))  # the costs are of order 1e3
+    assert float(jnp.max(jnp.abs(mult.inequality * v.inequality))) < 1e-6
+    assert float(sol.constraints.violation) < 1e-8 and float(jnp.min(mult.inequality)) >= 0
+    # vmapped (the dynamics' pass through `update_if`: only the members that want it)
+    x0s = jnp.stack([x0, x0.at[1].add(0.05)])
+    batch = jax.vmap(lambda x: jilqr.solve(problem, x, U0, params, opts, bounds=(-lim, lim)))(x0s)
+    other = jilqr.solve(problem, x0s[1], U0, params, opts, bounds=(-lim, lim))
+    for i, one in enumerate((sol, other)):
+        assert int(batch.status[i]) == int(one.status) == jilqr.Status.CONVERGED, one.message
+        assert int(batch.iterations[i]) == int(one.iterations)
+        np.testing.assert_allclose(np.asarray(batch.U[i]), np.asarray(one.U), atol=1e-9)
+    slow = jilqr.solve(problem, x0, U0, params,
+                       opts.replace(constraints=jilqr.InteriorPointOptions(hessian="constraints")),
+                       bounds=(-lim, lim))
+    assert slow.status_name == "max_iterations", slow.message
+    assert abs(float(slow.cost) - float(sol.cost)) <= 1e-6 * float(sol.cost)  # the same minimum, unconverged
