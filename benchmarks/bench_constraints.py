@@ -591,8 +591,9 @@ def hessians(batch: int = 32, rounds: int = 5):
 
     rows = []
     cases = method_cases(arm=False)
+    problems = {case.name: jilqr_problem(case) for case in cases}  # one Problem each: compiled once per options
     for case in cases:
-        problem = jilqr_problem(case)
+        problem = problems[case.name]
         for h in HESSIANS:
             sol = jilqr.solve(problem, jnp.asarray(case.x0), jnp.asarray(case.U0), None, options(h))
             rows.append({"problem": case.name, "hessian": h, "status": jilqr.Status.name_of(sol.status),
@@ -607,7 +608,7 @@ def hessians(batch: int = 32, rounds: int = 5):
         print(rows[-1], flush=True)
     batched = []
     for case in (cases[0], cases[1], cases[3]):
-        problem = jilqr_problem(case)
+        problem = problems[case.name]
         x0, U0 = jnp.asarray(case.x0), jnp.asarray(case.U0)
         starts = x0[None] + 0.02 * jax.random.normal(jax.random.PRNGKey(0), (batch, x0.shape[0]), x0.dtype)
         fns = {h: jax.jit(jax.vmap(lambda x, o=options(h): jilqr.solve(problem, x, U0, None, o)))

@@ -215,6 +215,11 @@ SECTIONS: tuple[Section, ...] = (
             about="The interior point, the augmented Lagrangian and IPOPT on seven constrained problems (the "
                   "seventh the 7-DoF arm on the rigid backend), from the rollout and from interpolated states, "
                   "and warm constrained MPC (docs/constraints.md)."),
+    Section("The interior point's stage Hessians", "bench_constraints_hessians.json", "bench_constraints.py",
+            ("--hessians",),
+            about="`InteriorPointOptions(hessian=...)` on the six small problems from their rollouts and on "
+                  "benchmarks/fingerprint.py's unicycle around a disc, and vmapped over 32 perturbed starts, "
+                  "`\"constraints\"` against `\"auto\"` (docs/constraints.md)."),
     Section("Parallel-in-time backward pass", "bench_parallel_lqr.json", "bench_parallel_lqr.py",
             about="The backward pass alone, sequential scan against the associative scan, float64."),
     Section("Parallel-in-time backward pass, float32", "bench_parallel_lqr_float32.json", "bench_parallel_lqr.py",

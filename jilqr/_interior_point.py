@@ -61,12 +61,15 @@ residual comes from the costates of the current trajectory (a backward scan of
 lam_i = l_x + G_x^T y + C_x^T lam + f_x^T lam_{i+1}), so it is the KKT residual of the
 original problem, independent of the condensation.
 
-The stage Hessian (`InteriorPointOptions.hessian`, default ``"constraints"``) includes the
+The stage Hessian (`InteriorPointOptions.hessian`, default ``"auto"``) includes the
 constraints' second derivatives times their multipliers; where that backward pass fails
 (an indefinite stage near a concave obstacle) the Gauss-Newton terms alone are used for the
-rest of the barrier phase. Input `bounds` become 2 m more stage inequalities of the same
-iteration (`_with_bound_rows`), not the box QP: its clamped steps are not the Newton step of
-the KKT system, and with active bounds the iteration cycled.
+rest of the barrier phase. Once a full step near the solution takes off less than half of
+the KKT error (the linear rate of the dynamics' neglected curvature), ``"auto"`` adds the
+dynamics' curvature too, in every iteration where that backward pass succeeds. Input
+`bounds` become 2 m more stage inequalities of the same iteration (`_with_bound_rows`), not
+the box QP: its clamped steps are not the Newton step of the KKT system, and with active
+bounds the iteration cycled.
 
 In multiple shooting (``Options(shooting="multiple")``, `jilqr._shooting`) the iterate keeps
 the gaps c of its states: the backward pass takes them as the affine terms of its stages,
