@@ -252,6 +252,55 @@ def validate(problem: Problem, x0, U0, params):
         raise ValueError(f"x0 must have shape ({problem.state.dim},) for the state manifold "
                          f"{problem.state}, got shape {x0.shape}")
     dtype = jnp.result_type(x0.dtype, U0.dtype, jnp.float32)
+    key = _params_key(params)
+    if key is None:
+        _check_functions(problem, n, m, dtype, params)
+    else:
+        _checked(problem, n, m, jnp.dtype(dtype), key, params)
+    return x0.astype(dtype), U0.astype(dtype)
+
+
+_CHECKED: set = set()  # (problem, n, m, dtype, params structure) whose functions passed the checks
+
+
+def _params_key(params):
+    """(treedef, (shape, dtype, weak_type) of each leaf): what `jax.eval_shape` sees of
+    `params`, or None where a leaf is neither an array nor a number (then no caching)."""
+    leaves, treedef = jax.tree.flatten(params)
+    spec = []
+    for a in leaves:
+        if isinstance(a, (bool, int, float, complex)):
+            spec.append((type(a).__name__,))
+        elif hasattr(a, "shape") and hasattr(a, "dtype"):
+            weak = getattr(a, "weak_type", None)
+            if weak is None:  # a tracer: its aval's
+                weak = getattr(getattr(a, "aval", None), "weak_type", False)
+            spec.append((tuple(a.shape), str(a.dtype), bool(weak)))
+        else:
+            return None
+    try:
+        hash(treedef)
+    except TypeError:
+        return None
+    return treedef, tuple(spec)
+
+
+def _checked(problem, n, m, dtype, key, params):
+    """`_check_functions` once per problem, shapes, dtype and params structure. Each check
+    is a `jax.eval_shape` of one of the problem's functions, cached by JAX but still a trip
+    through its dispatch: the five of benchmarks/bench_constraints.py's point mass cost an
+    eager solve 1.2 ms of its 4.3 (the interior point's compiled solve: 1.9 ms)."""
+    k = (problem, n, m, dtype, key)
+    if k in _CHECKED:
+        return
+    _check_functions(problem, n, m, dtype, params)
+    if len(_CHECKED) >= 1024:
+        _CHECKED.clear()
+    _CHECKED.add(k)
+
+
+def _check_functions(problem: Problem, n: int, m: int, dtype, params):
+    """The shapes that the problem's functions return for (n,) states and (m,) inputs."""
     x_s = jax.ShapeDtypeStruct((n,), dtype)
     u_s = jax.ShapeDtypeStruct((m,), dtype)
     if problem.time_varying:
@@ -290,7 +339,6 @@ def validate(problem: Problem, x0, U0, params):
         if getattr(out, "ndim", None) != 1:
             raise ValueError(f"{name}({sg}) must return a 1-D array of shape (p,), got "
                              f"{getattr(out, 'shape', type(out))}")
-    return x0.astype(dtype), U0.astype(dtype)
 
 
 def rollout(problem: Problem, x0, U, params, t0=0):

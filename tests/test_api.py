@@ -91,6 +91,36 @@ def test_bad_shapes_raise_value_errors_that_name_the_shapes():
         jilqr.solve_from(PENDULUM, jnp.zeros((N, 2)), jnp.zeros((N, 1)), p)
 
 
+def test_the_shape_checks_run_once_per_shapes(monkeypatch):
+    """The checks evaluate the problem's functions abstractly (`jax.eval_shape`, about 0.3 ms
+    each through JAX's dispatch); a second solve with the same shapes, dtypes and params
+    structure skips them, and a call with other shapes is checked (and still raises)."""
+    import jilqr._problem as problem_module
+
+    calls = []
+    real = jax.eval_shape
+
+    def counting(fun, *args, **kwargs):
+        calls.append(getattr(fun, "__name__", "?"))
+        return real(fun, *args, **kwargs)
+
+    monkeypatch.setattr(problem_module.jax, "eval_shape", counting)
+    problem = jilqr.Problem(PENDULUM.dynamics, lambda x, u, p: PENDULUM.running_cost(x, u, p), PENDULUM.final_cost)
+    p = pendulum_params()
+    jilqr.solve(problem, jnp.zeros(2), jnp.zeros((N, 1)), p, ONE)
+    first = len(calls)
+    assert first >= 3  # dynamics, running and final cost
+    jilqr.solve(problem, jnp.ones(2), jnp.zeros((N, 1)), p, ONE)
+    assert len(calls) == first, calls[first:]
+    with pytest.raises(ValueError, match=r"must return shape \(3,\).*got \(2,\)"):
+        jilqr.solve(problem, jnp.zeros(3), jnp.zeros((N, 1)), p, ONE)
+    with pytest.raises(ValueError, match=r"must return shape \(3,\).*got \(2,\)"):  # not cached as passed
+        jilqr.solve(problem, jnp.zeros(3), jnp.zeros((N, 1)), p, ONE)
+    before = len(calls)
+    jilqr.solve(problem, jnp.zeros(2), jnp.zeros((N, 1)), {**p, "extra": jnp.zeros(3)}, ONE)  # other params
+    assert len(calls) > before
+
+
 def _assert_finite(sol):
     for name in ("X", "U", "K", "k", "mu"):
         assert np.all(np.isfinite(np.asarray(getattr(sol, name)))), name
