@@ -291,7 +291,11 @@ def _checked(problem, n, m, dtype, key, params):
     through its dispatch: the five of benchmarks/bench_constraints.py's point mass cost an
     eager solve 1.2 ms of its 4.3 (the interior point's compiled solve: 1.9 ms)."""
     k = (problem, n, m, dtype, key)
-    if k in _CHECKED:
+    try:
+        if k in _CHECKED:
+            return
+    except TypeError:  # something unhashable in the problem: check every call
+        _check_functions(problem, n, m, dtype, params)
         return
     _check_functions(problem, n, m, dtype, params)
     if len(_CHECKED) >= 1024:
