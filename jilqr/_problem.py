@@ -264,25 +264,15 @@ _CHECKED: set = set()  # (problem, n, m, dtype, params structure) whose function
 
 
 def _params_key(params):
-    """(treedef, (shape, dtype, weak_type) of each leaf): what `jax.eval_shape` sees of
-    `params`, or None where a leaf is neither an array nor a number (then no caching)."""
+    """(treedef, the abstract value of each leaf): what `jax.eval_shape` sees of `params`, or
+    None where a leaf is not a JAX type or the structure cannot be hashed (then no caching)."""
     leaves, treedef = jax.tree.flatten(params)
-    spec = []
-    for a in leaves:
-        if isinstance(a, (bool, int, float, complex)):
-            spec.append((type(a).__name__,))
-        elif hasattr(a, "shape") and hasattr(a, "dtype"):
-            weak = getattr(a, "weak_type", None)
-            if weak is None:  # a tracer: its aval's
-                weak = getattr(getattr(a, "aval", None), "weak_type", False)
-            spec.append((tuple(a.shape), str(a.dtype), bool(weak)))
-        else:
-            return None
     try:
-        hash(treedef)
+        key = treedef, tuple(jax.typeof(a) for a in leaves)
+        hash(key)
     except TypeError:
         return None
-    return treedef, tuple(spec)
+    return key
 
 
 def _checked(problem, n, m, dtype, key, params):
