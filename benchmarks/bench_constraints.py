@@ -3,6 +3,9 @@
     python benchmarks/bench_constraints.py [--quick] [--out bench_constraints.json]
     python benchmarks/bench_constraints.py --schedules   # the augmented Lagrangian's schedules
                                                          # (bench_constraints_schedules.json)
+    python benchmarks/bench_constraints.py --hessians    # the interior point's stage Hessians
+    python benchmarks/bench_constraints.py --mpc         # warm MPC, IPOPT warm-started beside it
+    python benchmarks/bench_constraints.py --single-shooting  # IPOPT on the single-shooting NLP
 
 The default run: six problems, each solved from the same start by the interior point
 (`Options(constraints=InteriorPointOptions())`), today's default augmented Lagrangian
@@ -171,7 +174,8 @@ def mpc_warm(steps: int = 15, al: jilqr.ALOptions | jilqr.InteriorPointOptions |
     it = np.asarray(res.log.iterations)[:steps]
     status = [jilqr.Status.name_of(s) for s in np.asarray(res.log.status)[:steps]]
     out = {"steps": steps, "inner_iterations": it.tolist(), "total": int(it.sum()), "cold": int(it[0]),
-           "warm_median": float(np.median(it[1:])), "warm_max": int(it[1:].max()), "status": status}
+           "warm_median": float(np.median(it[1:])), "warm_max": int(it[1:].max()), "status": status,
+           "cost": np.asarray(res.log.cost)[:steps].tolist()}
     print(out, flush=True)
     return out
 
@@ -576,6 +580,111 @@ def run_methods(quick: bool = False, rounds: int = 9, interpolated: bool = False
     return rows
 
 
+def ipopt_mpc_warm(steps: int = 15, mu_init: float = 1e-9, tol: float = 1e-8):
+    """IPOPT on the receding horizon of `mpc_warm` (the point mass's multiple-shooting NLP
+    with x_0 a parameter), the independent judge of its iterations per warm step. The cold
+    step starts from the states interpolated to the goal (from the rollout IPOPT reports
+    Infeasible_Problem_Detected here). Each next step starts from the solved plan shifted by
+    one stage as `jilqr.mpc` shifts it (the last input repeated, the state after it
+    appended) and from the multipliers shifted likewise (dynamics and inequalities; the last
+    stage's repeated), with IPOPT's warm-start options: ``warm_start_init_point``,
+    `mu_init`, and every bound and multiplier push at 1e-9 (each default moves a warm
+    point away from the bounds it is on). `tol` as `mpc_warm`'s solver."""
+    import casadi as ca  # noqa: PLC0415  (optional: the bench extra)
+
+    case = method_cases(arm=False)[0]
+    M = _CAS
+    N, m = case.U0.shape
+    n = case.x0.shape[0]
+    X, U, x_init = ca.SX.sym("X", n, N + 1), ca.SX.sym("U", m, N), ca.SX.sym("x_init", n)
+    J, eq, ineq = 0, [X[:, 0] - x_init], []
+    for i in range(N):
+        J = J + case.l(X[:, i], U[:, i], M)
+        eq.append(X[:, i + 1] - case.f(X[:, i], U[:, i], M))
+        ineq.append(case.g(X[:, i], U[:, i], M))
+    eq.append(case.hf(X[:, N], M))
+    geq, gin = ca.vertcat(*eq), ca.vertcat(*ineq)
+    nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "f": J, "g": ca.vertcat(geq, gin), "p": x_init}
+    base = {"tol": tol, "print_level": 0, "hessian_approximation": "exact", "max_iter": 3000}
+    push = {k: 1e-9 for k in ("warm_start_bound_push", "warm_start_bound_frac", "warm_start_slack_bound_push",
+                              "warm_start_slack_bound_frac", "warm_start_mult_bound_push")}
+    cold = ca.nlpsol("cold", "ipopt", nlp, {"print_time": False, "ipopt": base})
+    warm = ca.nlpsol("warm", "ipopt", nlp, {"print_time": False, "ipopt": {
+        **base, "warm_start_init_point": "yes", "mu_init": mu_init, **push}})
+    n_eq, n_in = geq.shape[0], gin.shape[0]
+    lbg, ubg = np.concatenate([np.zeros(n_eq), np.full(n_in, -np.inf)]), np.zeros(n_eq + n_in)
+
+    def f(x, u):
+        return np.asarray(case.f(jnp.asarray(x), jnp.asarray(u), _JNP))
+
+    t = np.linspace(0.0, 1.0, N + 1)[:, None]
+    x = case.x0
+    w0 = np.concatenate([((1 - t) * x[None] + t * case.goal[None]).ravel(), case.U0.ravel()])
+    r = cold(x0=w0, p=x, lbg=lbg, ubg=ubg)
+    its, status, costs = [int(cold.stats()["iter_count"])], [cold.stats()["return_status"]], [float(r["f"])]
+    for _ in range(steps - 1):
+        wv, lg = np.asarray(r["x"]).ravel(), np.asarray(r["lam_g"]).ravel()
+        Xs, Us = wv[: n * (N + 1)].reshape(N + 1, n), wv[n * (N + 1):].reshape(N, m)
+        x = Xs[1]  # the plant is the model, without noise (`mpc_warm`)
+        X1 = np.concatenate([Xs[1:], f(Xs[-1], Us[-1])[None]])
+        U1 = np.concatenate([Us[1:], Us[-1:]])
+        dyn = lg[n: n + n * N].reshape(N, n)
+        stage = lg[n_eq:].reshape(N, -1)
+        lam = np.concatenate([lg[:n], np.concatenate([dyn[1:], dyn[-1:]]).ravel(), lg[n + n * N: n_eq],
+                              np.concatenate([stage[1:], stage[-1:]]).ravel()])
+        r = warm(x0=np.concatenate([X1.ravel(), U1.ravel()]), p=x, lbg=lbg, ubg=ubg, lam_g0=lam)
+        its.append(int(warm.stats()["iter_count"]))
+        status.append(warm.stats()["return_status"])
+        costs.append(float(r["f"]))
+    it = np.asarray(its)
+    out = {"steps": steps, "inner_iterations": its, "total": int(it.sum()), "cold": int(it[0]),
+           "warm_median": float(np.median(it[1:])), "warm_max": int(it[1:].max()), "status": status,
+           "mu_init": mu_init, "cost": costs}
+    print(out, flush=True)
+    return out
+
+
+def mpc_rows(steps: int = 15) -> dict:
+    """Warm constrained MPC on the point mass: the interior point and `ALOptions()`
+    (`mpc_warm`), and IPOPT warm-started on the same receding horizon (`ipopt_mpc_warm`) at
+    mu_init 1e-9 and at 1e-6 (the interior point's warm barrier floor, 100 tol)."""
+    return {"interior point": mpc_warm(steps, al=jilqr.InteriorPointOptions()), "ALOptions()": mpc_warm(steps),
+            "IPOPT, warm start, mu_init 1e-9": ipopt_mpc_warm(steps, 1e-9),
+            "IPOPT, warm start, mu_init 1e-6": ipopt_mpc_warm(steps, 1e-6)}
+
+
+def ipopt_single_shooting() -> list[dict]:
+    """IPOPT on the single-shooting NLP of the six small problems (variables U only, the
+    states rolled out symbolically, exact Hessians, ``tol=1e-10``), from U0: the
+    transcription jilqr iterates on, to tell a basin of single shooting from one of the
+    method."""
+    import casadi as ca  # noqa: PLC0415  (optional: the bench extra)
+
+    M = _CAS
+    rows = []
+    for case in method_cases(arm=False):
+        N, m = case.U0.shape
+        U = ca.SX.sym("U", m, N)
+        x, J, ineq = ca.DM(case.x0), 0, []
+        for i in range(N):
+            J = J + case.l(x, U[:, i], M)
+            ineq.append(case.g(x, U[:, i], M))
+            x = case.f(x, U[:, i], M)
+        J = J + case.lf(x, M)
+        hf = case.hf(x, M)
+        g = ca.vertcat(hf, *ineq)
+        solver = ca.nlpsol("single", "ipopt", {"x": ca.vec(U), "f": J, "g": g}, {"print_time": False, "ipopt": {
+            "tol": 1e-10, "print_level": 0, "hessian_approximation": "exact", "max_iter": 3000}})
+        lbg = np.concatenate([np.zeros(hf.shape[0]), np.full(g.shape[0] - hf.shape[0], -np.inf)])
+        r = solver(x0=case.U0.T.ravel(), lbg=lbg, ubg=np.zeros(g.shape[0]))
+        Us = np.asarray(r["x"]).ravel().reshape(N, m)
+        viol, cost = _violation_and_cost(jilqr_problem(case), jnp.asarray(case.x0), jnp.asarray(Us), case.bounds)
+        rows.append({"problem": case.name, "status": solver.stats()["return_status"],
+                     "iterations": int(solver.stats()["iter_count"]), "cost": cost, "violation": viol})
+        print(rows[-1], flush=True)
+    return rows
+
+
 HESSIANS = ("gauss-newton", "constraints", "auto", "exact")
 
 
@@ -643,7 +752,17 @@ def main():
     ap.add_argument("--only", default=None, help="only the problems whose name contains this text (a trial run: "
                     "nothing is written without --out)")
     ap.add_argument("--hessians", action="store_true", help="the interior point's stage Hessians compared instead")
+    ap.add_argument("--mpc", action="store_true", help="only warm MPC, with IPOPT warm-started on the same "
+                    "receding horizon (bench_constraints_mpc.json)")
+    ap.add_argument("--single-shooting", action="store_true", help="only IPOPT on the single-shooting NLP "
+                    "(bench_constraints_single_shooting.json)")
     args = ap.parse_args()
+    if args.mpc:
+        write_result(args.out or "bench_constraints_mpc.json", mpc_rows())
+        return
+    if args.single_shooting:
+        write_result(args.out or "bench_constraints_single_shooting.json", ipopt_single_shooting())
+        return
     if args.hessians:
         write_result(args.out or "bench_constraints_hessians.json", hessians())
         return
@@ -656,8 +775,8 @@ def main():
     rows = run_methods(args.quick, only=args.only)
     interpolated = run_methods(args.quick, interpolated=True, only=args.only)
     if args.only is None or args.out:
-        mpc = {"interior point": mpc_warm(al=jilqr.InteriorPointOptions()), "ALOptions()": mpc_warm()}
-        write_result(args.out or "bench_constraints.json", {"methods": rows, "interpolated": interpolated, "mpc": mpc})
+        write_result(args.out or "bench_constraints.json",
+                     {"methods": rows, "interpolated": interpolated, "mpc": mpc_rows()})
     print(methods_table(rows))
     print("\nFrom the interpolated states (jilqr in multiple shooting):")
     print(methods_table(interpolated))

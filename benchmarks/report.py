@@ -220,6 +220,14 @@ SECTIONS: tuple[Section, ...] = (
             about="`InteriorPointOptions(hessian=...)` on the six small problems from their rollouts and on "
                   "benchmarks/fingerprint.py's unicycle around a disc, and vmapped over 32 perturbed starts, "
                   "`\"constraints\"` against `\"auto\"` (docs/constraints.md)."),
+    Section("Warm constrained MPC beside IPOPT", "bench_constraints_mpc.json", "bench_constraints.py", ("--mpc",),
+            about="Iterations per MPC step of the point mass: the interior point and `ALOptions()` (duals carried "
+                  "and shifted), and IPOPT warm-started on the same receding horizon (the plan and its multipliers "
+                  "shifted, `warm_start_init_point`, pushes 1e-9) at two `mu_init` (docs/constraints.md)."),
+    Section("IPOPT on the single-shooting NLP", "bench_constraints_single_shooting.json", "bench_constraints.py",
+            ("--single-shooting",),
+            about="IPOPT on the transcription jilqr iterates on (inputs only, the states rolled out), from the "
+                  "same U0 as the interior point's rows of the Constraints section (docs/constraints.md)."),
     Section("Parallel-in-time backward pass", "bench_parallel_lqr.json", "bench_parallel_lqr.py",
             about="The backward pass alone, sequential scan against the associative scan, float64."),
     Section("Parallel-in-time backward pass, float32", "bench_parallel_lqr_float32.json", "bench_parallel_lqr.py",
