@@ -42,8 +42,16 @@ while the duals take their own largest step alpha_y whatever the primal backtrac
 (IPOPT's alpha_z). A slack whose constraint the new point meets by more than the linear
 model says is raised to -g(x+) (both theta and phi fall). The largest alpha acceptable to
 a filter of (theta, phi) pairs is taken: theta = sum |g + s| (infeasibility), phi = J - mu
-sum log s + the equalities' augmented Lagrangian. A rejected iteration raises Tassa's
-regularization (`Options.mu_*`), as `_iterate` does.
+sum log s + the equalities' augmented Lagrangian. A trial whose theta exceeds 5 max(1,
+theta) of the current point is rejected (IPOPT bounds theta by 1e4 max(1, theta_0), which
+never binds from a rollout): theta is the residual of the linear model along the rollout.
+Measured (bench_constraints.py's six problems from the rollout): without it the two-obstacle
+unicycle's Gauss-Newton steps swung the rollout below both obstacles (theta 0.03, 1.2, 12.9
+in two iterations), into its other local minimum (J 2.0212, 51 iterations); with it IPOPT's
+1.8769 in 90. With a factor from 2 to 10 the other five take the same iterations (at 1 the
+quadrotor 33 against 24; from 20 up the unicycle's other minimum); the 7-DoF arm 51
+against 45. A rejected iteration raises Tassa's regularization (`Options.mu_*`), as
+`_iterate` does.
 
 Measured (benchmarks/bench_constraints.py, iterations on its six problems, IPOPT 23, 234,
 31, 24, 39, 17): the earlier forward pass, which tried the alphas 1, 0.5, ... against the
@@ -121,6 +129,11 @@ from ._shooting import largest_gap, node_step, start_gaps
 from ._solution import ConstraintInfo, History, Multipliers, Solution, Status
 
 _FILTER = 32  # entries of the line search's filter (a ring; the oldest is overwritten)
+# A trial point's theta may be at most this times max(1, theta) of the current point (IPOPT:
+# 1e4 max(1, theta of the start), which never binds here): theta is the residual of the
+# inequalities' linear model along the rollout, and a trial far above it left the region
+# where that model holds (module docstring).
+_THETA_GROWTH = 5.0
 
 
 class _Linearized(NamedTuple):
@@ -666,7 +679,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
             gn_phase = gn_phase | curv_failed
 
         theta0, phi0 = _merit(c.cost, lin.g, lin.h, lin.gf, lin.hf, du.s, du.sf, barrier, du, rho, c.gaps)
-        theta_max = 1e4 * jnp.maximum(1.0, theta0)
+        theta_max = _THETA_GROWTH * jnp.maximum(1.0, theta0)
 
         # The slacks' and duals' steps are linear in alpha (so is dz(alpha) of the linear
         # model): s(alpha) = s + alpha ds, y(alpha) = y + alpha dy. The primal step is at

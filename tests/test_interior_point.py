@@ -524,6 +524,21 @@ def test_multiple_shooting_moves_the_nodes_by_the_linear_step():
     assert stat < 1e-6 and comp < 1e-7 and viol < 1e-8 and ymin >= 0, (stat, comp, viol, ymin)
 
 
+def test_single_shooting_unicycle_stays_near_its_linear_model():
+    """The same unicycle in single shooting from the rollout of zero inputs. Unbounded growth
+    of theta let the Gauss-Newton steps swing the rollout below both discs (theta 0.03, 1.2,
+    12.9) into the other local minimum, J 2.021171; a trial may now have at most 5 max(1,
+    theta) of the current point. The reference is IPOPT's, not ours: 1.8768578 on the
+    single-shooting NLP from the same U0 and on the multiple-shooting NLP from the rollout
+    (`benchmarks/bench_constraints.py --single-shooting`, casadi 3.8.2 with IPOPT 3.14),
+    and the point meets the KKT conditions rebuilt from scratch."""
+    sol = jilqr.solve(UNICYCLE, jnp.zeros(3), jnp.zeros((40, 2)), None, IP)
+    assert sol.status == jilqr.Status.CONVERGED, sol.message
+    assert abs(float(sol.cost) - 1.8768578) <= 1e-6 * 1.8768578, float(sol.cost)
+    stat, comp, viol, ymin = kkt_residuals(UNICYCLE, jnp.zeros(3), sol, None)
+    assert stat < 1e-6 and comp < 1e-7 and viol < 1e-8 and ymin >= 0, (stat, comp, viol, ymin)
+
+
 def test_multiple_shooting_from_a_rollout_is_single_shooting(pm_solution):
     """A gap-free start: every iterate is a rollout, so multiple shooting takes the very
     steps of single shooting (bit for bit, iterations and inputs)."""
