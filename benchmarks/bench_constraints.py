@@ -4,7 +4,6 @@
     python benchmarks/bench_constraints.py --schedules   # the augmented Lagrangian's schedules
                                                          # (bench_constraints_schedules.json)
     python benchmarks/bench_constraints.py --hessians    # the interior point's stage Hessians
-    python benchmarks/bench_constraints.py --mpc         # warm MPC, IPOPT warm-started beside it
     python benchmarks/bench_constraints.py --single-shooting  # IPOPT on the single-shooting NLP
 
 The default run: six problems, each solved from the same start by the interior point
@@ -17,7 +16,9 @@ IPOPT see the same functions. Iterations, cost, violation (of the returned input
 rollout) and warm wall time (median of round-robin calls, `jax.block_until_ready`; IPOPT's
 solver object is built once, outside the timing). A second table starts all three from the
 states interpolated linearly from x0 to the goal, with U0 (jilqr's two in multiple shooting,
-`solve_from`). Every problem is float64. Public API only. The ``--schedules`` run is the
+`solve_from`). Then warm MPC on the point mass: the interior point, `ALOptions()` and IPOPT
+warm-started on the same receding horizon (`mpc_rows`). Every problem is float64. Public
+API only. The ``--schedules`` run is the
 earlier study of the augmented Lagrangian's schedules.
 """
 
@@ -752,14 +753,9 @@ def main():
     ap.add_argument("--only", default=None, help="only the problems whose name contains this text (a trial run: "
                     "nothing is written without --out)")
     ap.add_argument("--hessians", action="store_true", help="the interior point's stage Hessians compared instead")
-    ap.add_argument("--mpc", action="store_true", help="only warm MPC, with IPOPT warm-started on the same "
-                    "receding horizon (bench_constraints_mpc.json)")
     ap.add_argument("--single-shooting", action="store_true", help="only IPOPT on the single-shooting NLP "
                     "(bench_constraints_single_shooting.json)")
     args = ap.parse_args()
-    if args.mpc:
-        write_result(args.out or "bench_constraints_mpc.json", mpc_rows())
-        return
     if args.single_shooting:
         write_result(args.out or "bench_constraints_single_shooting.json", ipopt_single_shooting())
         return

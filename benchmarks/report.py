@@ -214,16 +214,13 @@ SECTIONS: tuple[Section, ...] = (
     Section("Constraints", "bench_constraints.json", "bench_constraints.py",
             about="The interior point, the augmented Lagrangian and IPOPT on seven constrained problems (the "
                   "seventh the 7-DoF arm on the rigid backend), from the rollout and from interpolated states, "
-                  "and warm constrained MPC (docs/constraints.md)."),
+                  "and warm constrained MPC, IPOPT warm-started on the same receding horizon beside it (the plan "
+                  "and its multipliers shifted, `warm_start_init_point`, pushes 1e-9) (docs/constraints.md)."),
     Section("The interior point's stage Hessians", "bench_constraints_hessians.json", "bench_constraints.py",
             ("--hessians",),
             about="`InteriorPointOptions(hessian=...)` on the six small problems from their rollouts and on "
                   "benchmarks/fingerprint.py's unicycle around a disc, and vmapped over 32 perturbed starts, "
                   "`\"constraints\"` against `\"auto\"` (docs/constraints.md)."),
-    Section("Warm constrained MPC beside IPOPT", "bench_constraints_mpc.json", "bench_constraints.py", ("--mpc",),
-            about="Iterations per MPC step of the point mass: the interior point and `ALOptions()` (duals carried "
-                  "and shifted), and IPOPT warm-started on the same receding horizon (the plan and its multipliers "
-                  "shifted, `warm_start_init_point`, pushes 1e-9) at two `mu_init` (docs/constraints.md)."),
     Section("IPOPT on the single-shooting NLP", "bench_constraints_single_shooting.json", "bench_constraints.py",
             ("--single-shooting",),
             about="IPOPT on the transcription jilqr iterates on (inputs only, the states rolled out), from the "
