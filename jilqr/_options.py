@@ -246,12 +246,12 @@ class InteriorPointOptions:
             ``"exact"``: ``"constraints"`` plus the dynamics' second derivatives times the
             costates (as ``Options(hessian="exact")``), with the same fallback. Measured
             (benchmarks/bench_constraints.py, iterations on its six problems from their
-            rollouts): ``"gauss-newton"`` 28, 60, 11, 26, 17, 30; ``"constraints"`` 22, 58,
-            11, 26, 17, 24; ``"exact"`` 22, 200 (no convergence), 11, 63, 17, 110, and each
-            iteration costs the dynamics' Hessians; ``"auto"`` 22, 51, 11, 26, 17, 24, and
+            rollouts): ``"gauss-newton"`` 28, 101, 11, 26, 17, 30; ``"constraints"`` 22, 200
+            (unconverged, at IPOPT's minimum to 6 decimals), 11, 26, 17, 24; ``"exact"`` 22,
+            200 (constraint_violation), 11, 63, 17, 110, and each iteration costs the
+            dynamics' Hessians; ``"auto"`` 22, 90, 11, 26, 17, 24, and
             benchmarks/fingerprint.py's unicycle around a disc 111 where ``"constraints"``
-            is unconverged after 600. With all but ``"exact"`` the two-obstacle unicycle ends
-            in its other local minimum (J 2.0212 against IPOPT's 1.8769).
+            is unconverged after 600.
 
     Raises:
         ValueError: A value out of range or an unknown `hessian`.
@@ -331,7 +331,7 @@ class Options:
             and `jilqr.sweep` use the staged search. The interior point runs its staged
             search for ``"parallel"`` and ``"staged"``; with ``"sequential"`` it traces its
             trial step once, which compiles faster (the 7-DoF arm with joint ranges, an
-            obstacle and bounds: first call 13 s against 47 s, the same 45 iterations).
+            obstacle and bounds: first call 13 s against 47 s, the same iterations).
         hessian: ``"gauss-newton"`` (default: second derivatives of the dynamics dropped,
             as in the paper, trajax and Crocoddyl) or ``"exact"`` (DDP: adds V'_x . f_zz to
             Q_xx, Q_uu and Q_ux, computed as the Hessian in z of the scalar V'_x^T f(x, u)).
