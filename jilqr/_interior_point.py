@@ -278,25 +278,23 @@ def _costate_residual(d: Derivatives, lin: _Linearized, du: _Duals):
     return r
 
 
-def _linear_step(f_z, K, k, alpha, dbounds, gaps=None):
+def _linear_step(f_z, K, k, alpha, gaps=None):
     """The step dz(alpha) of the linearized dynamics, dx_{i+1} = f_z dz_i (+ alpha c_i with
     the gaps c of multiple shooting, which the forward pass closes by alpha) with
-    du_i = alpha k_i + K_i dx_i (clipped to the step bounds): the Newton step that the duals
-    and slacks follow. Taken from the linear model rather than from the rollout's
-    difference of states, whose round-off (eps |x|) the factor y / s of an active
-    constraint (1e10 at mu = 2.5e-9) would turn into a dual residual floor of 5e-8."""
+    du_i = alpha k_i + K_i dx_i: the Newton step that the duals and slacks follow. Taken
+    from the linear model rather than from the rollout's difference of states, whose
+    round-off (eps |x|) the factor y / s of an active constraint (1e10 at mu = 2.5e-9) would
+    turn into a dual residual floor of 5e-8."""
     nt = f_z.shape[1]
 
     def step(dx, inputs):
-        F, K_i, k_i, b, c_i = inputs
+        F, K_i, k_i, c_i = inputs
         du = alpha * k_i + jnp.sum(K_i * dx[None, :], axis=1)
-        if b is not None:
-            du = jnp.clip(du, b[0], b[1])
         dz = jnp.concatenate([dx, du])
         nxt = jnp.sum(F * dz[None, :], axis=1)
         return (nxt if c_i is None else nxt + alpha * c_i), dz
 
-    dxN, dz = jax.lax.scan(step, jnp.zeros((nt,), f_z.dtype), (f_z, K, k, dbounds, gaps))
+    dxN, dz = jax.lax.scan(step, jnp.zeros((nt,), f_z.dtype), (f_z, K, k, gaps))
     return dz, dxN
 
 
@@ -308,16 +306,12 @@ def _primal_error(lin: _Linearized, du: _Duals, gaps=None):
     return jnp.max(jnp.concatenate([one] + [jnp.abs(a).ravel() for a in parts]))
 
 
-def _kkt_errors(d, lin, du: _Duals, U=None, bounds=None, gaps=None):
+def _kkt_errors(d, lin, du: _Duals, gaps=None):
     """``E(mu)``: IPOPT's scaled KKT error of the barrier problem of weight mu (E(0): of the
-    original problem); the dual and primal parts are computed once, here. With input
-    `bounds`, a component on its bound counts only the part of its dual residual that the
-    bound's multiplier cannot take (the projected gradient). The gaps of multiple shooting
-    are the dynamics' primal residual."""
+    original problem); the dual and primal parts are computed once, here. Input bounds are
+    inequality rows by then (`_with_bound_rows`). The gaps of multiple shooting are the
+    dynamics' primal residual."""
     r_d = _costate_residual(d, lin, du)
-    if bounds is not None:
-        r_d = jnp.where((U <= bounds[0]) & (r_d > 0), 0.0, r_d)
-        r_d = jnp.where((U >= bounds[1]) & (r_d < 0), 0.0, r_d)
     dtype = r_d.dtype
     one = jnp.zeros((1,), dtype)
     E_p = _primal_error(lin, du, gaps)
@@ -526,7 +520,8 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
     slacks on the inequality rows of `penalties`; zero entries take the cold start's
     values), and with both given the barrier starts from their mean complementarity,
     clipped to [100 tol, barrier_init]; `barrier`: the starting barrier weight instead
-    (default `InteriorPointOptions.barrier_init`)."""
+    (default `InteriorPointOptions.barrier_init`); `bounds`: (lower, upper) input bounds,
+    which become inequality rows (`_bounded`), so that the iteration itself has none."""
     ip = options.constraints
     assert isinstance(ip, InteriorPointOptions)
     if bounds is not None:
@@ -610,7 +605,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         du = c.duals
         # The barrier schedule (IPOPT's monotone rule), at most a few updates per iteration.
         barrier, updates = c.barrier, c.updates
-        kkt_error = _kkt_errors(derivs, lin, du, c.U, bounds, c.gaps)
+        kkt_error = _kkt_errors(derivs, lin, du, c.gaps)
         E_mu, E_0 = kkt_error(barrier), kkt_error(0.0)
         fresh = jnp.array(False)
         for _ in range(4):
@@ -634,7 +629,6 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         tau = jnp.maximum(ip.tau_min, 1.0 - barrier)
         rho = penalty(barrier)
 
-        dbounds = None if bounds is None else (bounds[0] - c.U, bounds[1] - c.U)
         second = None if second_fn is None else (second_fn, curvature_points(problem, c.X, c.U, t0))
         # The constraints' (and with "exact" the dynamics') curvature, and the Gauss-Newton
         # terms alone where that backward pass fails (an indefinite stage near a concave
@@ -642,7 +636,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         cd_gn = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, False)
         gn_phase, newton = jnp.array(True), c.newton
         if ip.hessian == "gauss-newton":
-            bp = backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp, gaps=c.gaps)
+            bp = backward_pass(cd_gn, c.reg, qp=options.qp, gaps=c.gaps)
         else:
             cd = _condensed(problem, c.X, c.U, params, t0, derivs, lin, du, barrier, rho, True)
             # Gauss-Newton for the rest of the barrier phase once the curvature's pass failed
@@ -660,21 +654,20 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
                 # The constraints' pass, and the one with the dynamics' curvature where it is
                 # wanted and succeeds; under vmap only the members that want it pay for it
                 # (`update_if`: the dynamics' Hessians cost the 7-DoF arm 6 times its iteration).
-                bp = backward_pass(cd, c.reg, bounds=dbounds, qp=options.qp, gaps=c.gaps)
+                bp = backward_pass(cd, c.reg, qp=options.qp, gaps=c.gaps)
 
-                def with_dynamics(bp, cd, reg, X, U, params, t0, dbounds, gaps):
+                def with_dynamics(bp, cd, reg, X, U, params, t0, gaps):
                     pts = (dynamics_curvature(problem, params, n), curvature_points(problem, X, U, t0))
-                    b = backward_pass(cd, reg, bounds=dbounds, second_order=pts, qp=options.qp, gaps=gaps)
+                    b = backward_pass(cd, reg, second_order=pts, qp=options.qp, gaps=gaps)
                     return jax.tree.map(lambda a, o: jnp.where(b.ok, a, o), b, bp)
 
-                bp = update_if(newton & ~gn_phase, with_dynamics, bp, cd, c.reg, c.X, c.U, params, t0, dbounds,
-                               c.gaps, batched=options.batch_decisions)
+                bp = update_if(newton & ~gn_phase, with_dynamics, bp, cd, c.reg, c.X, c.U, params, t0, c.gaps,
+                               batched=options.batch_decisions)
             else:
                 newton = c.newton
-                bp = backward_pass(cd, c.reg, bounds=dbounds, second_order=second, qp=options.qp, gaps=c.gaps)
+                bp = backward_pass(cd, c.reg, second_order=second, qp=options.qp, gaps=c.gaps)
             curv_failed = ~bp.ok & ~gn_phase
-            bp = jax.lax.cond(curv_failed, lambda: backward_pass(cd_gn, c.reg, bounds=dbounds, qp=options.qp,
-                                                                      gaps=c.gaps),
+            bp = jax.lax.cond(curv_failed, lambda: backward_pass(cd_gn, c.reg, qp=options.qp, gaps=c.gaps),
                               lambda: bp)
             gn_phase = gn_phase | curv_failed
 
@@ -686,7 +679,7 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
         # most alpha_s, the largest that keeps s >= (1 - tau) s (IPOPT's alpha_max: the
         # line search tries the fractions `Options.alphas` of it); the duals take their own
         # largest step alpha_y, whatever the primal backtracking (IPOPT's alpha_z).
-        dz1, dzf1 = _linear_step(derivs.f_z, bp.K, bp.k, jnp.asarray(1.0, dtype), dbounds, c.gaps)
+        dz1, dzf1 = _linear_step(derivs.f_z, bp.K, bp.k, jnp.asarray(1.0, dtype), c.gaps)
         Gdz1, Gdzf1 = _mv(lin.G, dz1), _mv(lin.Gf, dzf1)
         ds = -_primal_residual(lin.g, du.s) - Gdz1
         dsf = -_primal_residual(lin.gf, du.sf) - Gdzf1
@@ -701,15 +694,15 @@ def ip_iterate(problem: Problem, X, U, params, options: Options, *, mu=None, sta
 
         def trial(frac):
             alpha = frac * alpha_s
-            dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, dbounds, c.gaps)
+            dz, dzf = _linear_step(derivs.f_z, bp.K, bp.k, alpha, c.gaps)
             if c.gaps is None:
-                Xn, Un, Jn = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0)
+                Xn, Un, Jn = forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, t0=t0)
                 gaps_n = None
             else:
                 Xn, Un, Jn, gaps_n = jax.lax.cond(
                     node_steps,
                     lambda: node_step(problem, c.X, c.U, dz, dzf, params, t0),
-                    lambda: forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, None, bounds, t0,
+                    lambda: forward_pass(problem, c.X, c.U, bp.K, bp.k, alpha, params, t0=t0,
                                          gaps=c.gaps))
             Jn = scale * Jn
             v = constraint_values(problem, Xn, Un, params, t0)
