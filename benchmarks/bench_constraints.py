@@ -465,10 +465,10 @@ def jilqr_problem(case: Case) -> jilqr.Problem:
                          final_equality=lambda x, p: case.hf(x, M))
 
 
-def ipopt_solver(case: Case):
-    """(solve(w0) -> (w, iterations, status), w0, w0_interpolated, unpack): IPOPT on the
-    multiple-shooting NLP; w0 from the rollout of U0, w0_interpolated with the states
-    interpolated linearly from x0 to the goal (REFERENCES.md: IPOPT fails from poor starts)."""
+def _multiple_shooting_nlp(case: Case, x_init):
+    """(X, U, J, geq, gin): IPOPT's NLP of `case` over X (n, N+1) and U (m, N), the
+    dynamics and x_N's equalities in geq (X_0 = `x_init`: case.x0, or a casadi parameter),
+    the stage inequalities in gin."""
     import casadi as ca  # noqa: PLC0415  (optional: the bench extra)
 
     M = _CAS
@@ -477,7 +477,7 @@ def ipopt_solver(case: Case):
     X = ca.SX.sym("X", n, N + 1)
     U = ca.SX.sym("U", m, N)
     J = 0
-    eq, ineq = [X[:, 0] - case.x0], []
+    eq, ineq = [X[:, 0] - x_init], []
     for i in range(N):
         J = J + case.l(X[:, i], U[:, i], M)
         eq.append(X[:, i + 1] - case.f(X[:, i], U[:, i], M))
@@ -485,7 +485,24 @@ def ipopt_solver(case: Case):
     J = J + case.lf(X[:, N], M)
     if case.hf is not None:
         eq.append(case.hf(X[:, N], M))
-    geq, gin = ca.vertcat(*eq), ca.vertcat(*ineq)
+    return X, U, J, ca.vertcat(*eq), ca.vertcat(*ineq)
+
+
+def _interpolated_start(case: Case, x0) -> np.ndarray:
+    """The NLP's start with the states interpolated linearly from `x0` to the goal, U0."""
+    t = np.linspace(0.0, 1.0, case.U0.shape[0] + 1)[:, None]
+    return np.concatenate([((1 - t) * x0[None, :] + t * case.goal[None, :]).ravel(), case.U0.ravel()])
+
+
+def ipopt_solver(case: Case):
+    """(solve(w0) -> (w, iterations, status), w0, w0_interpolated, unpack): IPOPT on the
+    multiple-shooting NLP; w0 from the rollout of U0, w0_interpolated with the states
+    interpolated linearly from x0 to the goal (REFERENCES.md: IPOPT fails from poor starts)."""
+    import casadi as ca  # noqa: PLC0415  (optional: the bench extra)
+
+    N, m = case.U0.shape
+    n = case.x0.shape[0]
+    X, U, J, geq, gin = _multiple_shooting_nlp(case, case.x0)
     w = ca.vertcat(ca.vec(X), ca.vec(U))
     nlp = {"x": w, "f": J, "g": ca.vertcat(geq, gin)}
     solver = ca.nlpsol("ipopt", "ipopt", nlp, {"print_time": False, "ipopt": {
@@ -497,9 +514,7 @@ def ipopt_solver(case: Case):
         lbx[n * (N + 1):], ubx[n * (N + 1):] = np.tile(case.bounds[0], N), np.tile(case.bounds[1], N)
     X0 = np.asarray(jilqr.rollout(jilqr_problem(case), jnp.asarray(case.x0), jnp.asarray(case.U0), None)[0])
     w0 = np.concatenate([X0.ravel(), case.U0.ravel()])  # vec(X) of the (n, N+1) matrix = rows of X0
-    t = np.linspace(0.0, 1.0, N + 1)[:, None]
-    X_line = (1 - t) * case.x0[None, :] + t * case.goal[None, :]
-    w0_line = np.concatenate([X_line.ravel(), case.U0.ravel()])
+    w0_line = _interpolated_start(case, case.x0)
 
     def solve(w0):
         r = solver(x0=w0, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
@@ -594,17 +609,10 @@ def ipopt_mpc_warm(steps: int = 15, mu_init: float = 1e-9, tol: float = 1e-8):
     import casadi as ca  # noqa: PLC0415  (optional: the bench extra)
 
     case = method_cases(arm=False)[0]
-    M = _CAS
     N, m = case.U0.shape
     n = case.x0.shape[0]
-    X, U, x_init = ca.SX.sym("X", n, N + 1), ca.SX.sym("U", m, N), ca.SX.sym("x_init", n)
-    J, eq, ineq = 0, [X[:, 0] - x_init], []
-    for i in range(N):
-        J = J + case.l(X[:, i], U[:, i], M)
-        eq.append(X[:, i + 1] - case.f(X[:, i], U[:, i], M))
-        ineq.append(case.g(X[:, i], U[:, i], M))
-    eq.append(case.hf(X[:, N], M))
-    geq, gin = ca.vertcat(*eq), ca.vertcat(*ineq)
+    x_init = ca.SX.sym("x_init", n)
+    X, U, J, geq, gin = _multiple_shooting_nlp(case, x_init)
     nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "f": J, "g": ca.vertcat(geq, gin), "p": x_init}
     base = {"tol": tol, "print_level": 0, "hessian_approximation": "exact", "max_iter": 3000}
     push = {k: 1e-9 for k in ("warm_start_bound_push", "warm_start_bound_frac", "warm_start_slack_bound_push",
@@ -618,10 +626,8 @@ def ipopt_mpc_warm(steps: int = 15, mu_init: float = 1e-9, tol: float = 1e-8):
     def f(x, u):
         return np.asarray(case.f(jnp.asarray(x), jnp.asarray(u), _JNP))
 
-    t = np.linspace(0.0, 1.0, N + 1)[:, None]
     x = case.x0
-    w0 = np.concatenate([((1 - t) * x[None] + t * case.goal[None]).ravel(), case.U0.ravel()])
-    r = cold(x0=w0, p=x, lbg=lbg, ubg=ubg)
+    r = cold(x0=_interpolated_start(case, x), p=x, lbg=lbg, ubg=ubg)
     its, status, costs = [int(cold.stats()["iter_count"])], [cold.stats()["return_status"]], [float(r["f"])]
     for _ in range(steps - 1):
         wv, lg = np.asarray(r["x"]).ravel(), np.asarray(r["lam_g"]).ravel()

@@ -252,45 +252,34 @@ def validate(problem: Problem, x0, U0, params):
         raise ValueError(f"x0 must have shape ({problem.state.dim},) for the state manifold "
                          f"{problem.state}, got shape {x0.shape}")
     dtype = jnp.result_type(x0.dtype, U0.dtype, jnp.float32)
-    key = _params_key(params)
-    if key is None:
+    key = _check_key(problem, n, m, dtype, params)
+    if key not in _CHECKED:  # None (no caching) is never in it
         _check_functions(problem, n, m, dtype, params)
-    else:
-        _checked(problem, n, m, jnp.dtype(dtype), key, params)
+        if key is not None:
+            if len(_CHECKED) >= 1024:
+                _CHECKED.clear()
+            _CHECKED.add(key)
     return x0.astype(dtype), U0.astype(dtype)
 
 
-_CHECKED: set = set()  # (problem, n, m, dtype, params structure) whose functions passed the checks
+# The problems, shapes, dtypes and params structures whose functions passed the checks. Each
+# check is a `jax.eval_shape` of one of the problem's functions, cached by JAX but still a
+# trip through its dispatch: the five of benchmarks/bench_constraints.py's point mass cost an
+# eager solve 1.2 ms of its 4.3 (the interior point's compiled solve: 1.9 ms).
+_CHECKED: set = set()
 
 
-def _params_key(params):
-    """(treedef, the abstract value of each leaf): what `jax.eval_shape` sees of `params`, or
-    None where a leaf is not a JAX type or the structure cannot be hashed (then no caching)."""
+def _check_key(problem, n, m, dtype, params):
+    """(problem, n, m, dtype, the treedef and each leaf's abstract value of `params`: what
+    `jax.eval_shape` sees), or None where a leaf is not a JAX type or something cannot be
+    hashed (then the checks run on every call)."""
     leaves, treedef = jax.tree.flatten(params)
     try:
-        key = treedef, tuple(jax.typeof(a) for a in leaves)
+        key = (problem, n, m, jnp.dtype(dtype), treedef, tuple(jax.typeof(a) for a in leaves))
         hash(key)
     except TypeError:
         return None
     return key
-
-
-def _checked(problem, n, m, dtype, key, params):
-    """`_check_functions` once per problem, shapes, dtype and params structure. Each check
-    is a `jax.eval_shape` of one of the problem's functions, cached by JAX but still a trip
-    through its dispatch: the five of benchmarks/bench_constraints.py's point mass cost an
-    eager solve 1.2 ms of its 4.3 (the interior point's compiled solve: 1.9 ms)."""
-    k = (problem, n, m, dtype, key)
-    try:
-        if k in _CHECKED:
-            return
-    except TypeError:  # something unhashable in the problem: check every call
-        _check_functions(problem, n, m, dtype, params)
-        return
-    _check_functions(problem, n, m, dtype, params)
-    if len(_CHECKED) >= 1024:
-        _CHECKED.clear()
-    _CHECKED.add(k)
 
 
 def _check_functions(problem: Problem, n: int, m: int, dtype, params):
